@@ -49,13 +49,15 @@ def top_level_records(data: bytes):
 
 
 def chunk_contents(data: bytes):
-    """Per chunk (in file order): (start, end, {topic: set of sample times})."""
+    """Per chunk (in file order): (start, end, {topic: set of sample times}, messages),
+    ``messages`` the chunk's (topic, sample times) in record order."""
     chunks = [r for r in StreamReader(io.BytesIO(data), emit_chunks=True).records if isinstance(r, Chunk)]
     spans = [(s, e) for op, s, e in top_level_records(data) if op == 6]
     assert len(chunks) == len(spans)
     channels, schemas, out = {}, {}, []
     for (s, e), chunk in zip(spans, chunks):
         times: dict[str, set[int]] = {}
+        messages = []
         for rec in breakup_chunk(chunk, validate_crc=True):
             kind = type(rec).__name__
             if kind == "Schema":
@@ -66,9 +68,26 @@ def chunk_contents(data: bytes):
                 topic, sid = channels[rec.channel_id]
                 msg = CLASS(schemas[sid])()
                 msg.ParseFromString(rec.data)
-                times.setdefault(topic, set()).update(msg.t_ns if hasattr(msg, "t_ns") else [rec.log_time])
-        out.append((s, e, times))
+                sample_times = set(msg.t_ns) if hasattr(msg, "t_ns") else {rec.log_time}
+                times.setdefault(topic, set()).update(sample_times)
+                messages.append((topic, sample_times))
+        out.append((s, e, times, messages))
     return out
+
+
+def inner_message_ends(data: bytes, start: int) -> list[int]:
+    """End offsets [bytes] of the Message records of the uncompressed chunk at ``start``,
+    in file order (opcode and length walk, MCAP spec "Chunk")."""
+    comp_len = struct.unpack_from("<I", data, start + 9 + 28)[0]
+    p = start + 9 + 32 + comp_len
+    rlen = struct.unpack_from("<Q", data, p)[0]
+    pos, stop, ends = p + 8, p + 8 + rlen, []
+    while pos < stop:
+        op, length = struct.unpack_from("<BQ", data, pos)
+        pos += 9 + length
+        if op == 5:
+            ends.append(pos)
+    return ends
 
 
 def delivered_correctly(log) -> dict[str, set[int]]:
@@ -108,33 +127,90 @@ def all_times():
     return {n: set(t.t_ns.tolist()) for n, t in ORIGINAL.topics.items()}
 
 
+def sweep_cuts(data: bytes, chunks) -> list[int]:
+    """The truncation offsets swept: chunk boundaries, one byte into the next record,
+    25 random offsets and two inside the footer."""
+    rng = random.Random(3)
+    return sorted({c[0] for c in chunks} | {c[1] for c in chunks} | {c[1] + 1 for c in chunks}
+                  | {rng.randrange(9, len(data)) for _ in range(25)} | {len(data) - 1, len(data) - 30})
+
+
+def check_cut(log, comp: str, data: bytes, chunks, cut: int) -> None:
+    """A file cut at ``cut``: every complete chunk delivered and, for an uncompressed
+    chunk the cut runs through, every message complete before the cut; each sample once
+    and exact; the losses reported, and no lost range covers a delivered sample."""
+    assert log.salvage.truncated and not log.salvage.clean, cut
+    expected: dict[str, set[int]] = {}
+    complete = [c for c in chunks if c[1] <= cut]
+    for _s, _e, times, _msgs in complete:
+        for k, v in times.items():
+            expected.setdefault(k, set()).update(v)
+    cut_chunk = [c for c in chunks if c[0] < cut < c[1]]
+    partial = []
+    if cut_chunk and comp == "none":
+        s, _e, _times, msgs = cut_chunk[0]
+        partial = [m for m, end in zip(msgs, inner_message_ends(data, s)) if end <= cut]
+        for topic, times in partial:
+            expected.setdefault(topic, set()).update(times)
+    got = delivered_correctly(log)
+    for name, times in expected.items():
+        assert times <= got.get(name, set()), (cut, name, len(times - got.get(name, set())))
+    for name, top in log.topics.items():  # nothing delivered twice
+        assert np.unique(top.t_ns).size == len(top), (cut, name)
+    complete_messages = sum(len(c[3]) for c in complete)
+    assert log.salvage.chunks_ok == len(complete), cut
+    assert log.salvage.messages_ok == complete_messages + log.salvage.unverified_messages, cut
+    if comp == "none":
+        assert log.salvage.unverified_messages == len(partial), cut
+    else:
+        assert log.salvage.unverified_messages <= (len(cut_chunk[0][3]) if cut_chunk else 0), cut
+    missing = {n: t - got.get(n, set()) for n, t in all_times().items()}
+    assert_losses_reported(log, missing)
+    for r in log.salvage.lost:
+        for name in [r.topic] if r.topic is not None else list(log.topics):
+            t = log.topics[name].t_ns
+            inside = (t >= (r.start_ns or 0)) & ((t < r.end_ns) if r.end_ns is not None else True)
+            assert not np.any(inside), (cut, r)
+
+
 def test_truncation_at_many_offsets_recovers_every_complete_chunk(written, tmp_path):
     comp, data, chunks = written
     assert len(chunks) >= 8
-    rng = random.Random(3)
-    cuts = sorted({c[0] for c in chunks} | {c[1] for c in chunks} | {c[1] + 1 for c in chunks}
-                  | {rng.randrange(9, len(data)) for _ in range(25)} | {len(data) - 1, len(data) - 30})
-    for cut in cuts:
+    for cut in sweep_cuts(data, chunks):
         path = tmp_path / "cut.mcap"
         path.write_bytes(data[:cut])
+        check_cut(read_run(path, quality=False), comp, data, chunks, cut)
+
+
+def test_a_cut_chunk_delivers_its_complete_messages_and_nothing_else(tmp_path):
+    """Uncompressed chunks cut after each inner message and one byte into the next,
+    the first chunk (schemas, channels) included: the records complete before the cut
+    are delivered, nothing of the chunk is read as a top-level record (MCAP spec,
+    "Chunk": its records are opaque outside it)."""
+    path = write_run(tmp_path / "run.mcap", ORIGINAL, compression="none", chunk_size=24_000)
+    data = path.read_bytes()
+    chunks = chunk_contents(data)
+    first = chunks[0][0]
+    cuts = {first + 9 + 50, first + 3_000}  # inside the first chunk's schemas and channels
+    for s, _e, _times, _msgs in chunks[:6]:
+        ends = inner_message_ends(data, s)
+        cuts |= set(ends[:-1]) | {end + 1 for end in ends[:-1]}
+    partial_total = 0
+    for cut in sorted(cuts):
+        path.write_bytes(data[:cut])
         log = read_run(path, quality=False)
-        assert log.salvage.truncated and not log.salvage.clean, cut
-        expected: dict[str, set[int]] = {}
-        for s, e, times in chunks:
-            if e <= cut:  # a complete chunk
-                for k, v in times.items():
-                    expected.setdefault(k, set()).update(v)
-        got = delivered_correctly(log)
-        for name, times in expected.items():
-            assert times <= got.get(name, set()), (cut, name, len(times - got.get(name, set())))
-        missing = {n: t - got.get(n, set()) for n, t in all_times().items()}
-        assert_losses_reported(log, missing)
+        check_cut(log, "none", data, chunks, cut)
+        partial_total += log.salvage.unverified_messages
+        assert not any("resynchronised" in ev for ev in log.salvage.events), cut
+        assert [ev for ev in log.salvage.events if "truncated" in ev][0].startswith(
+            "truncated: chunk at byte"), cut
+    assert partial_total > 0  # the sweep does reach messages inside cut chunks
 
 
 def test_flipped_bytes_in_a_chunk_lose_that_chunk_only(written, tmp_path):
     comp, data, chunks = written
     for k in (1, len(chunks) // 2, len(chunks) - 1):
-        s, e, times = chunks[k]
+        s, e, times, _msgs = chunks[k]
         bad = bytearray(data)
         mid = (s + e) // 2
         for i in range(mid, mid + 16):
@@ -159,7 +235,7 @@ def test_flipped_bytes_in_a_chunk_lose_that_chunk_only(written, tmp_path):
 
 def test_smashed_chunk_length_resynchronises(written, tmp_path):
     comp, data, chunks = written
-    s, e, times = chunks[3]
+    s, e, times, _msgs = chunks[3]
     for length in (2**62, 50):
         bad = bytearray(data)
         struct.pack_into("<Q", bad, s + 1, length)
@@ -196,7 +272,7 @@ def test_summary_less_file_reads_and_salvages(tmp_path):
     path.write_bytes(data[:cut])
     log = read_run(path)
     got = delivered_correctly(log)
-    for s, e, times in chunks[:4]:
+    for s, e, times, _msgs in chunks[:4]:
         for name, t in times.items():
             assert t <= got[name]
 

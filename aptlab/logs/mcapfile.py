@@ -13,7 +13,9 @@ exceptions share no base class. This parser:
   and channels (from the MessageIndex records after it or the summary's ChunkIndex);
 - after a record it cannot parse, resynchronises on the next position where a record
   parses strictly (a chunk: structure and CRC) and reports the skipped byte range;
-- treats a record running past the end of the file as truncation;
+- treats a record running past the end of the file as truncation (unless a strict
+  record follows it: then its length is smashed): of a cut chunk it delivers the inner
+  records complete before the cut (unverified) and never reads them as top-level ones;
 - never raises anything but :class:`~aptlab.errors.LogFormatError`, and that only for
   a file that is not MCAP at all.
 
@@ -264,6 +266,32 @@ def _decompress(compression: str, data, size: int) -> bytes:
     return out
 
 
+_PREFIX_STEP = 1 << 16
+"""Compressed bytes fed at a time when inflating a cut chunk [bytes]."""
+
+
+def _decompress_prefix(compression: str, data, size: int) -> bytes:
+    """What the stream decompressor yields from the first bytes of a cut chunk, at most
+    ``size`` bytes (its header's ``uncompressed_size``)."""
+    if compression == "":
+        return bytes(data[:size])
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.LZ4FrameDecompressor().decompress(bytes(data), max_length=size)
+    if compression != "zstd":
+        raise _Bad(f"unsupported chunk compression {compression!r}")
+    import zstandard
+
+    d = zstandard.ZstdDecompressor().decompressobj()  # not the shared context: left mid-frame
+    out = bytearray()
+    for i in range(0, len(data), _PREFIX_STEP):
+        out += d.decompress(bytes(data[i:i + _PREFIX_STEP]))
+        if len(out) >= size:
+            break
+    return bytes(out[:size])
+
+
 class McapScanner:
     """Scan one MCAP file; see the module docstring.
 
@@ -462,7 +490,11 @@ class McapScanner:
             bs, be = pos + 9, pos + 9 + length
             if be > size:
                 flush()
-                nxt = self._resync(pos + 1)
+                if op == CHUNK and self._cut_chunk(pos, bs, be):
+                    break
+                # a length that runs past the end but is not a cut chunk: truncation if no
+                # strict record follows, else a smashed length (damage)
+                nxt = self._resync(pos + 1, chunked=op == CHUNK)
                 if nxt is None:
                     self._truncated(pos, f"{OPCODE_NAMES.get(op, f'opcode {op:#x}')} record at byte "
                                          f"{pos} runs past the end of the file", op=op, bs=bs)
@@ -539,7 +571,7 @@ class McapScanner:
                     self._event(f"record with unknown opcode {op:#x} at byte {pos} skipped")
             except (_Bad, struct.error, ValueError, IndexError) as exc:
                 flush()
-                nxt = self._resync(pos + 1)
+                nxt = self._resync(pos + 1, chunked=op == CHUNK)
                 if nxt is None:
                     self._truncated(pos, f"unparsable {OPCODE_NAMES.get(op, 'record')} at byte {pos} "
                                          f"({exc}) and no valid record after it", op=op, bs=bs)
@@ -654,6 +686,12 @@ class McapScanner:
         verified = ucrc != 0
         if not verified:
             res.chunks_unverified += 1
+        self._deliver(groups, verified)
+
+    def _deliver(self, groups: dict[int, tuple[list[int], list]], verified: bool) -> int:
+        """Hand a chunk's message groups to the callback; return the number of messages."""
+        res = self.res
+        total = 0
         for cid, (times, payloads) in groups.items():
             ch = res.channels[cid]
             res.messages += len(times)
@@ -662,8 +700,43 @@ class McapScanner:
             t = np.array(times, dtype=np.uint64).astype(np.int64)
             res.groups += 1
             self.on_group(ch, t, payloads, verified)
+            total += len(times)
             if len(times):
                 self._note_time(int(t.max()))
+        return total
+
+    def _cut_chunk(self, pos: int, bs: int, be: int) -> bool:
+        """Salvage a chunk that the end of the file cuts (MCAP spec, "Chunk").
+
+        True when the chunk's own framing agrees that it runs past the end: its
+        ``records`` (by ``records_length``) end inside the record and after the end of
+        the file. The file is then truncated inside the chunk: the inner records complete
+        before the cut (uncompressed; for lz4/zstd the prefix the stream decompresses)
+        are delivered, unverified (the chunk CRC covers all of them), and the rest is
+        reported lost. Inner records are never read as top-level ones. False when the
+        records end before the end of the file: the record length is smashed (damage).
+        """
+        mm, size, res = self.mm, self.size, self.res
+        try:
+            start, end, usize, ucrc = _CHUNK_HEAD.unpack_from(mm, bs)
+            comp, p = _str(mm, bs + 28, size)
+            (rlen,) = _U64.unpack_from(mm, p)
+        except (_Bad, struct.error):
+            return False
+        p += 8
+        if not (size < p + rlen <= be and start <= end and usize <= MAX_CHUNK_BYTES):
+            return False
+        res.chunks_total += 1
+        delivered, note = 0, ""
+        try:
+            data = _decompress_prefix(comp, mm[p:size], usize)
+            delivered = self._deliver(self._chunk_records(data, partial=True), verified=False)
+        except Exception as exc:  # decompressors raise their own types
+            note = f"; its records do not parse ({exc})"
+        self._truncated(pos, f"chunk at byte {pos} cut after {size - pos} of its {be - pos} bytes "
+                             f"({be - size} bytes missing); {delivered} messages complete before "
+                             f"the cut delivered without CRC check{note}", op=CHUNK, bs=bs)
+        return True
 
     def _prefetch(self, pos: int) -> None:
         """Start decompressing (and CRC-checking) the next chunks in worker threads.
@@ -697,8 +770,12 @@ class McapScanner:
                                                                usize, ucrc)
             pos = be
 
-    def _chunk_records(self, data: bytes) -> dict[int, tuple[list[int], list]]:
-        """Schemas, channels and messages of one decompressed, verified chunk."""
+    def _chunk_records(self, data: bytes, partial: bool = False) -> dict[int, tuple[list[int], list]]:
+        """Schemas, channels and messages of one decompressed, verified chunk.
+
+        ``partial``: ``data`` is the prefix of a cut chunk; a record running past its end
+        ends the parse instead of failing it.
+        """
         view = memoryview(data)
         n = len(data)
         pos = 0
@@ -708,10 +785,14 @@ class McapScanner:
         new_schemas, new_channels = [], []
         while pos < n:
             if n - pos < 9:
+                if partial:
+                    break
                 raise _Bad("chunk ends inside a record header")
             op, length = hdr(data, pos)
             bs, be = pos + 9, pos + 9 + length
             if be > n:
+                if partial:
+                    break
                 raise _Bad("record runs past the chunk end")
             if op == MESSAGE:
                 if length < 22:
@@ -790,8 +871,11 @@ class McapScanner:
 
     _CANDIDATE = re.compile(rb"[\x01-\x0f]")
 
-    def _resync(self, start: int) -> int | None:
-        """The first offset >= start where a record parses strictly, or None."""
+    def _resync(self, start: int, chunked: bool = False) -> int | None:
+        """The first offset >= start where a record parses strictly, or None.
+
+        ``chunked``: the file is known to hold chunks (the damaged record is one).
+        """
         mm, size = self.mm, self.size
         for m in self._CANDIDATE.finditer(mm, start):
             p = m.start()
@@ -803,8 +887,7 @@ class McapScanner:
                 continue
             # in a chunked file, unverifiable records (messages, channels, schemas) are
             # never resynchronised on: they may be the inner records of a damaged chunk
-            chunked = self.res.chunks_total > 0 or bool(self.chunk_index)
-            if chunked and op in (MESSAGE, CHANNEL, SCHEMA):
+            if (chunked or self.res.chunks_total > 0 or self.chunk_index) and op in (MESSAGE, CHANNEL, SCHEMA):
                 continue
             try:
                 if op == CHUNK:

@@ -408,6 +408,9 @@ def _salvage(res: ScanResult, dec: _Decoders, log: RunLog, events: list[str]) ->
             continue
         if d.channel_times:
             per = {topic_of[c]: tr for c, tr in d.channel_times.items() if c in topic_of}
+        elif d.channels is None and not res.summary_used and not any(
+                seq <= d.group_seq for a in dec.acc.values() for seq, _f, _l in a.spans):
+            per = {}  # nothing read before it and no summary: its channels may be unknown yet
         else:
             names = (all_topics if d.channels is None
                      else sorted({topic_of[c] for c in d.channels if c in topic_of}))
