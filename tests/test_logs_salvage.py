@@ -23,6 +23,9 @@ from aptlab.logs.schema import file_descriptor_set
 from aptlab.runlog import SETPOINT, hub_topic
 
 ORIGINAL = sample_runlog(duration_s=0.8)
+ORIGINAL.attachments["scenario.toml"] = b'name = "rough_road_10kmh"\nseed = 7\n'
+
+HEADER, METADATA, ATTACHMENT, CHUNK = 1, 12, 9, 6  # MCAP opcodes
 
 
 def _classes():
@@ -166,6 +169,14 @@ def check_cut(log, comp: str, data: bytes, chunks, cut: int) -> None:
         assert log.salvage.unverified_messages <= (len(cut_chunk[0][3]) if cut_chunk else 0), cut
     missing = {n: t - got.get(n, set()) for n, t in all_times().items()}
     assert_losses_reported(log, missing)
+    if cut_chunk:  # the report names the chunk, the bytes missing, the time and topics lost
+        s, e = cut_chunk[0][:2]
+        reason = f"truncated: Chunk record at byte {s} cut after {cut - s} of its {e - s} bytes ({e - cut} bytes missing)"
+        chunk_start_ns = struct.unpack_from("<Q", data, s + 9)[0] if cut >= s + 9 + 28 else 0
+        assert log.salvage.lost, cut
+        for r in log.salvage.lost:
+            assert r.reason.startswith(reason) and (r.byte_start, r.byte_end) == (s, cut), (cut, r)
+            assert r.start_ns >= chunk_start_ns and r.end_ns is None, (cut, r)
     for r in log.salvage.lost:
         for name in [r.topic] if r.topic is not None else list(log.topics):
             t = log.topics[name].t_ns
@@ -173,13 +184,52 @@ def check_cut(log, comp: str, data: bytes, chunks, cut: int) -> None:
             assert not np.any(inside), (cut, r)
 
 
+def leading_records(data: bytes) -> tuple[int, dict[str, int]]:
+    """End offsets [bytes] of the aptlab.run Metadata record and of each Attachment
+    record, checking they follow the Header and precede every chunk."""
+    records = top_level_records(data)
+    ops = [op for op, _s, _e in records]
+    assert ops[:4] == [HEADER, METADATA, ATTACHMENT, ATTACHMENT], ops[:6]
+    first_chunk = min(s for op, s, _e in records if op == CHUNK)
+    md_end = records[1][2]
+    att_ends = {}
+    for _op, s, e in records[2:4]:
+        (n,) = struct.unpack_from("<I", data, s + 9 + 16)
+        att_ends[data[s + 9 + 20:s + 9 + 20 + n].decode()] = e
+    assert max(att_ends.values()) <= first_chunk
+    return md_end, att_ends
+
+
+def check_run_identity(log, data: bytes, cut: int) -> bool:
+    """A cut after the leading records keeps run_id, facility and scenario, each once;
+    return whether the run_id was kept."""
+    md_end, att_ends = leading_records(data)
+    assert log.metadata == (ORIGINAL.metadata if cut >= md_end else {}), cut
+    assert set(log.attachments) == {n for n, e in att_ends.items() if cut >= e}, cut
+    for name, blob in log.attachments.items():
+        assert blob == ORIGINAL.attachments[name], (cut, name)
+    if cut >= att_ends["facility.toml"]:
+        assert log.facility is not None and log.facility.facility_id == ORIGINAL.metadata["facility_id"]
+    assert not any("twice" in ev or "more than one" in ev for ev in log.salvage.events), cut
+    return "run_id" in log.metadata
+
+
 def test_truncation_at_many_offsets_recovers_every_complete_chunk(written, tmp_path):
+    """Every cut of the sweep: the complete chunks and what the cut chunk holds before
+    the cut, each sample once, the loss reported; and, since metadata and attachments
+    lead the data section, the run's identity whenever the cut comes after them."""
     comp, data, chunks = written
     assert len(chunks) >= 8
-    for cut in sweep_cuts(data, chunks):
+    cuts = sweep_cuts(data, chunks)
+    kept = 0
+    for cut in cuts:
         path = tmp_path / "cut.mcap"
         path.write_bytes(data[:cut])
-        check_cut(read_run(path, quality=False), comp, data, chunks, cut)
+        log = read_run(path, quality=False)
+        check_cut(log, comp, data, chunks, cut)
+        kept += check_run_identity(log, data, cut)
+    md_end, _ = leading_records(data)
+    assert kept == sum(cut >= md_end for cut in cuts) >= len(cuts) - 2
 
 
 def test_a_cut_chunk_delivers_its_complete_messages_and_nothing_else(tmp_path):
@@ -203,7 +253,7 @@ def test_a_cut_chunk_delivers_its_complete_messages_and_nothing_else(tmp_path):
         partial_total += log.salvage.unverified_messages
         assert not any("resynchronised" in ev for ev in log.salvage.events), cut
         assert [ev for ev in log.salvage.events if "truncated" in ev][0].startswith(
-            "truncated: chunk at byte"), cut
+            "truncated: Chunk record at byte"), cut
     assert partial_total > 0  # the sweep does reach messages inside cut chunks
 
 

@@ -496,8 +496,7 @@ class McapScanner:
                 # strict record follows, else a smashed length (damage)
                 nxt = self._resync(pos + 1, chunked=op == CHUNK)
                 if nxt is None:
-                    self._truncated(pos, f"{OPCODE_NAMES.get(op, f'opcode {op:#x}')} record at byte "
-                                         f"{pos} runs past the end of the file", op=op, bs=bs)
+                    self._truncated(pos, self._cut_text(op, pos, be), op=op, bs=bs)
                     break
                 self._damaged(pos, nxt, f"record at byte {pos} has an impossible length {length}")
                 pos = nxt
@@ -733,10 +732,14 @@ class McapScanner:
             delivered = self._deliver(self._chunk_records(data, partial=True), verified=False)
         except Exception as exc:  # decompressors raise their own types
             note = f"; its records do not parse ({exc})"
-        self._truncated(pos, f"chunk at byte {pos} cut after {size - pos} of its {be - pos} bytes "
-                             f"({be - size} bytes missing); {delivered} messages complete before "
-                             f"the cut delivered without CRC check{note}", op=CHUNK, bs=bs)
+        self._truncated(pos, self._cut_text(CHUNK, pos, be) + f"; {delivered} messages complete "
+                             f"before the cut delivered without CRC check{note}", op=CHUNK, bs=bs)
         return True
+
+    def _cut_text(self, op: int, pos: int, be: int) -> str:
+        """How much of the record at ``pos`` (ending at ``be``) the end of the file cuts."""
+        return (f"{OPCODE_NAMES.get(op, f'opcode {op:#x}')} record at byte {pos} cut after "
+                f"{self.size - pos} of its {be - pos} bytes ({be - self.size} bytes missing)")
 
     def _prefetch(self, pos: int) -> None:
         """Start decompressing (and CRC-checking) the next chunks in worker threads.

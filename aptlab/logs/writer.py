@@ -37,6 +37,9 @@ def write_run(path: str | os.PathLike, runlog: RunLog, layout: str = "block",
               summary: bool = True, chunked: bool = True) -> Path:
     """Write ``runlog`` to ``path`` in the aptlab log format v1.
 
+    The metadata and attachments come first in the data section, before any message
+    (docs/log-format.md §2, record order), so a file cut short still names its run.
+
     Parameters
     ----------
     path : path-like
@@ -146,13 +149,9 @@ def _write(partial: Path, runlog: RunLog, topics, layout: str, encoding: str, co
                                      metadata={"aptlab.layout": layout,
                                                "aptlab.format_version": str(LOG_FORMAT_VERSION)})
             streams.append(_encode_topic(cid, kind, top, layout, encoding, block_size))
-        # merge the topics' time-ordered message streams: chunks hold contiguous time,
-        # and no more than one message per topic is encoded ahead of the writer
-        seq: dict[int, int] = {}
-        for log_time, cid, data, pub in heapq.merge(*streams, key=lambda m: (m[0], m[1])):
-            s = seq.get(cid, 0)
-            seq[cid] = s + 1
-            w.add_message(cid, log_time=log_time, data=data, publish_time=pub, sequence=s)
+        # metadata and attachments lead the data section (MCAP spec: they may appear
+        # anywhere in it, outside chunks; the summary still indexes them): a file cut
+        # short keeps its run_id, facility and scenario
         w.add_metadata(METADATA_NAME, md)
         for name, extra in runlog.other_metadata.items():
             if name != METADATA_NAME:
@@ -161,6 +160,13 @@ def _write(partial: Path, runlog: RunLog, topics, layout: str, encoding: str, co
             media = "application/toml" if name.endswith(".toml") else "application/octet-stream"
             w.add_attachment(create_time=t_att, log_time=t_att, name=name, media_type=media,
                              data=bytes(data))
+        # merge the topics' time-ordered message streams: chunks hold contiguous time,
+        # and no more than one message per topic is encoded ahead of the writer
+        seq: dict[int, int] = {}
+        for log_time, cid, data, pub in heapq.merge(*streams, key=lambda m: (m[0], m[1])):
+            s = seq.get(cid, 0)
+            seq[cid] = s + 1
+            w.add_message(cid, log_time=log_time, data=data, publish_time=pub, sequence=s)
         w.finish()
 
 
