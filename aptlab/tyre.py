@@ -1,8 +1,10 @@
 r"""Fiala's tyre model as MSC ADAMS and Project Chrono formulate it, vectorized over wheels.
 
-Pure numpy (no pybullet, no mcap). One call evaluates every wheel of the twin at once;
+numpy and numba (no pybullet, no mcap). One call evaluates every wheel of the twin at once;
 :func:`fiala_forces_scalar` is the same model in plain ``math`` for per-step loops over
-a handful of wheels, where numpy's per-call overhead dominates (twin.md section 2.2 b).
+a handful of wheels, where numpy's per-call overhead dominates (twin.md section 2.2 b),
+and :func:`step_tyres` one time step of the twin's tyres (contact, transient slips,
+Fiala) compiled with numba from the same source.
 
 Sign conventions
 ----------------
@@ -53,6 +55,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike
 
 from aptlab.errors import ConfigError, InputError
@@ -425,6 +428,7 @@ def fiala_forces_scalar(params: FialaParams, fz_N: float, slip_ratio: float,
     ``FialaPatchForces`` [1]_), for per-step loops over a few wheels where numpy's
     per-call overhead costs more than the arithmetic (twin.md section 2.2 b: about 3x).
     The tests assert it equal to the vectorized path. Inputs are not checked for NaN.
+    Its body is :func:`_fiala_patch`, which :func:`step_tyres` runs compiled.
 
     References
     ----------
@@ -433,17 +437,34 @@ def fiala_forces_scalar(params: FialaParams, fz_N: float, slip_ratio: float,
     if not fz_N > 0.0:
         return 0.0, 0.0, 0.0, 0.0, True
     fz = float(fz_N)
-    kappa = float(slip_ratio)
-    alpha = min(max(float(slip_angle_rad), -0.5 * math.pi), 0.5 * math.pi)
-    cs = params.longitudinal_stiffness_N
     if load_dependent:
         c_alpha = float(cornering_stiffness_N_per_rad(params, fz, True))
     else:
         c_alpha = params.cornering_stiffness_N_per_rad
+    radius = params.unloaded_radius_m if rolling_radius_m is None else float(rolling_radius_m)
+    fx, fy, mz, my = _fiala_patch(
+        fz, float(slip_ratio), float(slip_angle_rad),
+        0.0 if speed_mps is None else float(speed_mps), radius,   # v = 0: no rolling resistance
+        params.longitudinal_stiffness_N, c_alpha, params.mu_max, params.mu_min, params.width_m,
+        params.rolling_resistance_f0, params.rolling_resistance_K_s2_per_m2)
+    return fx, fy, mz, my, False
+
+
+def _fiala_patch(fz: float, kappa: float, alpha: float, v: float, radius: float, cs: float,
+                 c_alpha: float, mu_max: float, mu_min: float, width: float, f0: float,
+                 k_rr: float) -> tuple[float, float, float, float]:
+    """Fiala ``(fx, fy, mz, my)`` [N, N m] of one wheel in contact (fz > 0 [N]).
+
+    Slips kappa [-] and alpha [rad], signed forward speed v [m/s] and lever radius [m]
+    of the rolling resistance; the tyre's CSLIP cs [N], CALPHA c_alpha [N/rad], UMAX,
+    UMIN, width [m] and f = f0 + k_rr v^2 (eq 4). Plain floats, so that numba compiles
+    it (:func:`step_tyres`) from the same source as :func:`fiala_forces_scalar` runs.
+    """
+    alpha = min(max(alpha, -0.5 * math.pi), 0.5 * math.pi)
     tan_a = abs(math.tan(alpha))
     abs_k = abs(kappa)
     ss_a = min(1.0, math.sqrt(kappa * kappa + tan_a * tan_a))
-    u = params.mu_max - (params.mu_max - params.mu_min) * ss_a
+    u = mu_max - (mu_max - mu_min) * ss_a
     ufz = u * fz
     s_cr = ufz / (2.0 * cs)
     tan_a_cr = 3.0 * ufz / c_alpha if c_alpha > 0.0 else 0.0
@@ -451,26 +472,109 @@ def fiala_forces_scalar(params: FialaParams, fz_N: float, slip_ratio: float,
         fx = cs * kappa
     else:
         fx = math.copysign(ufz - ufz * ufz / (4.0 * abs_k * cs), kappa)
-    sgn_a = (alpha > 0.0) - (alpha < 0.0)
+    sgn_a = 1.0 if alpha > 0.0 else (-1.0 if alpha < 0.0 else 0.0)
     if tan_a <= tan_a_cr:
         h = 1.0 - (min(tan_a / tan_a_cr, 1.0) if tan_a_cr > 0.0 else 0.0)
         h3 = h * h * h
         fy = -ufz * (1.0 - h3) * sgn_a
-        mz = ufz * params.width_m * (1.0 - h) * h3 * sgn_a
+        mz = ufz * width * (1.0 - h) * h3 * sgn_a
     else:
         fy = -ufz * sgn_a
         mz = 0.0
     my = 0.0
-    if speed_mps is not None:
-        v = float(speed_mps)
-        av = abs(v)
-        if av > _RR_SMOOTH_V0_MPS:
-            xi = min((av - _RR_SMOOTH_V0_MPS) / (_RR_SMOOTH_V1_MPS - _RR_SMOOTH_V0_MPS), 1.0)
-            fade = xi - math.sin(2.0 * math.pi * xi) / (2.0 * math.pi)
-            f = params.rolling_resistance_f0 + params.rolling_resistance_K_s2_per_m2 * v * v
-            radius = params.unloaded_radius_m if rolling_radius_m is None else rolling_radius_m
-            my = -math.copysign(fade * f * radius * fz, v)
-    return fx, fy, mz, my, False
+    av = abs(v)
+    if av > _RR_SMOOTH_V0_MPS:
+        xi = min((av - _RR_SMOOTH_V0_MPS) / (_RR_SMOOTH_V1_MPS - _RR_SMOOTH_V0_MPS), 1.0)
+        fade = xi - math.sin(2.0 * math.pi * xi) / (2.0 * math.pi)
+        f = f0 + k_rr * v * v
+        my = -math.copysign(fade * f * radius * fz, v)
+    return fx, fy, mz, my
+
+
+_fiala_patch_compiled = njit(cache=True)(_fiala_patch)
+
+
+def step_params(params: FialaParams) -> np.ndarray:
+    """The parameter vector of :func:`step_tyres` (constant CALPHA, as the twin uses)."""
+    p = params
+    return np.array([p.unloaded_radius_m, p.radial_damping_Ns_per_m, p.relaxation_length_m,
+                     p.longitudinal_stiffness_N, p.cornering_stiffness_N_per_rad, p.mu_max,
+                     p.mu_min, p.width_m, p.rolling_resistance_f0,
+                     p.rolling_resistance_K_s2_per_m2])
+
+
+@njit(cache=True)
+def step_tyres(p: np.ndarray, k_z: np.ndarray, wheel: np.ndarray, slip: np.ndarray,
+               steady: bool, dt_s: float, out: np.ndarray) -> None:
+    r"""One time step of a set of tyres, compiled (numba): contact, transient slips, Fiala.
+
+    Per wheel j, the scalar forms of :func:`normal_force_N` (deflection
+    delta = R0 - gap), :func:`transient_slip` (kappa' driven by
+    :math:`\omega r_e - v_x`, tan(alpha') by :math:`v_y`, with
+    :math:`r_e = R_0 - \delta`) and :func:`fiala_forces_scalar` with rolling resistance
+    on the lever r_e.
+
+    Parameters
+    ----------
+    p : numpy.ndarray
+        :func:`step_params`.
+    k_z : numpy.ndarray, (nw,)
+        Radial stiffness of each tyre [N/m].
+    wheel : numpy.ndarray, (5, nw)
+        Height of the wheel centre above the road (the gap) [m], the rate of its
+        closing d(delta)/dt [m/s], v_x and v_y in the wheel frame [m/s], spin omega
+        [rad/s].
+    slip : numpy.ndarray, (2, nw)
+        kappa' and tan(alpha') [-], updated in place.
+    steady : bool
+        Set the slips to their steady values w/|v_x| (0 at v_x = 0) instead of relaxing
+        them (also when sigma = 0).
+    dt_s : float
+        Step [s].
+    out : numpy.ndarray, (7, nw)
+        Filled with fz, fx, fy [N], mz, my [N m], alpha [rad], r_e [m].
+    """
+    r0, cz, sigma, cs, c_alpha = p[0], p[1], p[2], p[3], p[4]
+    mu_max, mu_min, width, f0, k_rr = p[5], p[6], p[7], p[8], p[9]
+    steady = steady or not sigma > 0.0
+    for j in range(k_z.shape[0]):
+        depth = r0 - wheel[0, j]
+        if depth > 0.0:
+            fz = k_z[j] * depth + cz * wheel[1, j]
+            fz = fz if fz > 0.0 else 0.0
+            r_e = r0 - depth
+        else:
+            fz = 0.0
+            r_e = r0
+        vx, vy = wheel[2, j], wheel[3, j]
+        avx = abs(vx)
+        w_slip = wheel[4, j] * r_e - vx
+        if steady:
+            slip[0, j] = w_slip / avx if avx > 0.0 else 0.0
+            slip[1, j] = vy / avx if avx > 0.0 else 0.0
+        else:
+            a = avx * dt_s / sigma
+            if a > 1e-12:
+                dec = math.exp(-a)
+                phi = (1.0 - dec) / a
+            else:
+                dec, phi = 1.0, 1.0
+            gain = dt_s / sigma * phi
+            slip[0, j] = slip[0, j] * dec + w_slip * gain
+            slip[1, j] = slip[1, j] * dec + vy * gain
+        alpha = math.atan(slip[1, j])
+        if fz > 0.0:
+            fx, fy, mz, my = _fiala_patch_compiled(fz, slip[0, j], alpha, vx, r_e, cs, c_alpha,
+                                                   mu_max, mu_min, width, f0, k_rr)
+        else:
+            fx, fy, mz, my = 0.0, 0.0, 0.0, 0.0
+        out[0, j] = fz
+        out[1, j] = fx
+        out[2, j] = fy
+        out[3, j] = mz
+        out[4, j] = my
+        out[5, j] = alpha
+        out[6, j] = r_e
 
 
 def slip_quantities(vx_mps: ArrayLike, vy_mps: ArrayLike, omega_radps: ArrayLike,

@@ -19,7 +19,7 @@ from aptlab.facility import load_facility
 from aptlab.tyre import (TRUCK_CORNERING_STIFFNESS_RATIO_2X, FialaParams,
                          cornering_stiffness_N_per_rad, fiala_forces, fiala_forces_scalar,
                          normal_force_N, relax, rolling_resistance_coefficient, sine_step,
-                         slip_quantities, transient_slip)
+                         slip_quantities, step_params, step_tyres, transient_slip)
 
 FZ = 60e3
 EXACT = dict(rel=1e-12, abs=1e-9)
@@ -254,6 +254,41 @@ def test_scalar_path_equals_vectorized(fz, k, a, v, ld):
     assert lifted == bool(f.lifted)
     for s, arr in ((fx, f.fx_N), (fy, f.fy_N), (mz, f.mz_Nm), (my, f.my_Nm)):
         assert s == pytest.approx(float(arr), rel=1e-12, abs=1e-9)
+
+
+@pytest.mark.parametrize("steady", [False, True])
+def test_compiled_step_is_the_scalar_functions(steady):
+    """step_tyres (numba) = normal_force_N + transient_slip + fiala_forces_scalar, per wheel,
+    lifted wheels and v_x = 0 included."""
+    import dataclasses
+    rng = np.random.default_rng(7)
+    nw, dt = 64, 1e-3
+    p = dataclasses.replace(FialaParams.from_facility(load_facility()), relaxation_length_m=0.4)
+    r0 = p.unloaded_radius_m
+    k_z = p.radial_stiffness_N_per_m * rng.uniform(0.7, 1.3, nw)
+    wheel = np.array([r0 - rng.uniform(-0.01, 0.08, nw),        # gap: some wheels lifted
+                      rng.normal(0.0, 0.1, nw),                # closing rate
+                      np.where(rng.random(nw) < 0.1, 0.0, rng.uniform(-12.0, 12.0, nw)),
+                      rng.normal(0.0, 0.3, nw),
+                      rng.uniform(-30.0, 30.0, nw)])
+    slip0 = rng.normal(0.0, 0.05, (2, nw))
+    slip, out = slip0.copy(), np.zeros((7, nw))
+    step_tyres(step_params(p), k_z, wheel, slip, steady, dt, out)
+    gap, rate, vx, vy, spin = wheel
+    depth = r0 - gap
+    r_e = np.where(depth > 0.0, r0 - depth, r0)
+    sigma = 0.0 if steady else p.relaxation_length_m
+    kappa = transient_slip(slip0[0], spin * r_e - vx, vx, sigma, dt)
+    tana = transient_slip(slip0[1], vy, vx, sigma, dt)
+    assert np.allclose(slip, [kappa, tana], rtol=1e-12, atol=1e-15)
+    assert np.array_equal(out[6], r_e) and np.array_equal(out[5], np.arctan(slip[1]))
+    for j in range(nw):
+        fz = float(normal_force_N(dataclasses.replace(p, radial_stiffness_N_per_m=k_z[j]),
+                                  depth[j], rate[j]))
+        assert out[0, j] == pytest.approx(fz, rel=1e-12, abs=1e-6)
+        ref = fiala_forces_scalar(p, out[0, j], slip[0, j], out[5, j], vx[j], False, r_e[j])
+        assert tuple(out[1:5, j]) == ref[:4]                   # the same source, compiled
+    assert np.all(out[:5, depth <= 0.0] == 0.0) and np.isfinite(out).all()
 
 
 def test_no_nan_on_a_grid_with_zeros(p):

@@ -1,23 +1,32 @@
 r"""Time stepping of the twin: force elements, tyres, drive, and the recorded topics.
 
-Per step (explicit force coupling around pybullet's semi-implicit Euler step):
+Per step (explicit force coupling around pybullet's semi-implicit Euler step), Python
+only around the pybullet calls and the arithmetic compiled with numba
+(``@njit(cache=True)``: compiled once per machine, then loaded from ``__pycache__``):
 
 1. read every joint state and the eight knuckle link states (one batched call each,
-   ``computeForwardKinematics=1``: otherwise poses are one step old, twin.md 4);
-2. tyres, wheel by wheel in scalar ``math`` (numpy's per-call overhead on eight
-   values costs more than the arithmetic, twin.md 2.2 b): single-point disc contact
-   on the road height under the wheel centre (Chrono ``Synchronize``), transient
-   slips by the relaxation length (Pacejka ch. 7, the exact first-order update of
-   :func:`aptlab.tyre.transient_slip`), :func:`aptlab.tyre.fiala_forces_scalar` with
-   rolling resistance f = f0 + K V^2 (eq 4);
-3. generalized forces of the force elements, as ``TORQUE_CONTROL`` on their joints
-   in one ``setJointMotorControlArray`` call: rail bearings (linear springs and
-   dampers per bearing, linearized kinematics :func:`~aptlab.twin.rig.bearing_jacobian`),
-   suspension springs with preload and dampers, the stiff bar (Fig 17), the tie rod,
-   and the shaft motor with its PI speed controller limited by torque and power;
-4. external forces (last one step, so applied every step): tyre forces at the contact
-   points, tyre moments, aerodynamic drag (eq 5) at each chassis;
-5. ``stepSimulation``.
+   ``computeForwardKinematics=1``: otherwise poses are one step old, twin.md 4) and
+   pack the tuples into arrays (``struct.pack_into``);
+2. road height and slope under each wheel from its profile, at the arc length of
+   the wheel centre's angle (:func:`_evaluators`);
+3. :func:`_wheel_kinematics`: heading, wheel-frame velocity and spin of each wheel;
+4. :func:`aptlab.tyre.step_tyres`: single-point disc contact on the road height under
+   the wheel centre (Chrono ``Synchronize``), transient slips by the relaxation length
+   (Pacejka ch. 7, the exact first-order update of :func:`aptlab.tyre.transient_slip`),
+   Fiala forces with rolling resistance f = f0 + K V^2 (eq 4);
+5. :func:`_generalized_forces`: generalized forces of the force elements, applied as
+   ``TORQUE_CONTROL`` on their joints in one ``setJointMotorControlArray`` call: rail
+   bearings (linear springs and dampers per bearing, linearized kinematics
+   :func:`~aptlab.twin.rig.bearing_jacobian`), suspension springs with preload and
+   dampers, the stiff bar (Fig 17), the tie rod, and the shaft motor with its PI speed
+   controller limited by torque and power; the tyre wrenches in world axes; the
+   recorded row;
+6. external forces (they last one step, so applied every step): tyre forces at the
+   contact points, tyre moments, aerodynamic drag (eq 5) at each chassis;
+7. ``stepSimulation``.
+
+The compiled functions do plain Python's arithmetic operation for operation (no
+``fastmath``), so they give the numbers the interpreter would.
 
 Derived signals (hub transducer, bearing forces, shaft moments, stroke ...) are
 computed after the run from the recorded states, all samples at once.
@@ -33,16 +42,19 @@ References
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
+from itertools import chain
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
+from numba import njit
 from aptlab.twin._pybullet import pb
 
 from aptlab import runlog as rl
 from aptlab.errors import InputError
 from aptlab.facility import Facility
-from aptlab.tyre import FialaParams, fiala_forces_scalar
+from aptlab.tyre import FialaParams, step_params, step_tyres
 from aptlab.twin.rig import RigGeometry, bearing_jacobian, build_rig
 from aptlab.units import G_MPS2, NS_PER_S
 
@@ -455,256 +467,296 @@ class _Recorder:
                 jointFeedbackMode=pb.JOINT_FEEDBACK_IN_WORLD_SPACE | pb.JOINT_FEEDBACK_IN_JOINT_FRAME,
                 physicsClientId=c)
 
+        # pybullet's state tuples are packed into these buffers (struct.pack_into: ~15 ns
+        # a float, against ~40 ns for assigning a list to an ndarray)
+        pack_js = struct.Struct(f"{2 * nj}d").pack_into
+        js_raw = bytearray(16 * nj)
+        jq = np.frombuffer(js_raw).reshape(2, nj)      # q, qd of read_joints
+        pack_ls = struct.Struct(f"{13 * nw}d").pack_into
+        ls_raw = bytearray(8 * 13 * nw)
+        lk = np.frombuffer(ls_raw).reshape(nw, 13)     # knuckles: position, quaternion, v, omega
+        road = np.zeros((2, nw))                       # road height [m], slope [-] per wheel
+        road_mode = np.zeros(nw, dtype=np.int64)       # 0 flat, 1 slope, 2 backward difference
+        h_prev = np.zeros(nw)
+        W = np.zeros((_W_ROWS, nw))                    # wheel kinematics (_wheel_kinematics)
+        tyre_in = W[:5]                                # the rows tyre.step_tyres reads
+        tyre_out = np.zeros((7, nw))
+        slip = np.zeros((2, nw))                       # transient kappa', tan(alpha')
+        Q = np.zeros(len(twin.ctrl_joints))
+        wrench = np.zeros((3, nw, 3))                  # tyre force, moment, contact point
+        state = np.array([st.integral])
+
         # constants of the step
-        R = fac.geometry.track_radius_m
-        tp = twin.tyre
-        r0 = tp.unloaded_radius_m
-        sigma = tp.relaxation_length_m
-        L = geo.arm_length_m
-        k_s_l = twin.k_s.tolist()
-        c_s_l = twin.c_s.tolist()
-        k_z_l = twin.k_z.tolist()
-        Q0_l = twin.Q0.ravel().tolist()
-        # (output index, joint-state index, K entry, C entry) of every non-zero term
-        bearing_terms = [(5 * i + a, int(twin.r_planar[i, b]), float(twin.Kq[a, b]),
-                          float(twin.Cq[a, b]))
-                         for i in range(twin.n) for a in range(5) for b in range(5)
-                         if twin.Kq[a, b] != 0.0 or twin.Cq[a, b] != 0.0]
-        F0 = geo.spring_preload_N
-        k_bar = fac.suspension.stiff_bar_stiffness_Nm_per_rad if twin.bar else 0.0
-        a_st = fac.tie_rod.steering_arm_m
-        k_tr = fac.tie_rod.stiffness_N_per_m
-        c_tr = fac.tie_rod.damping_Ns_per_m
         drive = fac.drive
-        p_avail = drive.driveline_efficiency * drive.motor_power_W
         aero = fac.aerodynamics
-        drag_k = 0.5 * aero.air_density_kg_per_m3 * aero.frontal_area_m2 * aero.drag_coefficient
-        r_arm, r_kn, r_wh = twin.r_arm, twin.r_knuckle, twin.r_wheel
+        cst = np.array([
+            dt, fac.geometry.track_radius_m, geo.arm_length_m, geo.spring_preload_N,
+            fac.suspension.stiff_bar_stiffness_Nm_per_rad if twin.bar else 0.0,
+            fac.tie_rod.steering_arm_m, fac.tie_rod.stiffness_N_per_m,
+            fac.tie_rod.damping_Ns_per_m, drive.speed_kp_Nms_per_rad, drive.speed_ki_Nm_per_rad,
+            drive.max_torque_Nm, drive.driveline_efficiency * drive.motor_power_W,
+            0.5 * aero.air_density_kg_per_m3 * aero.frontal_area_m2 * aero.drag_coefficient,
+            1.0 if opt.start_at_speed else 0.0])
+        sched = np.array([schedule.t_s, schedule.speed_mps, schedule.sideslip_rad], dtype=float)
+        susp = np.array([twin.k_s, twin.c_s])
+        susp_r = np.array([twin.r_arm, twin.r_knuckle], dtype=np.int64)
+        # (output row, joint-state index) and (K, C) of every non-zero bearing term (Kq is
+        # diagonal for bearings placed symmetrically about the centre of gravity)
+        terms = [(5 * i + a, int(twin.r_planar[i, b]), float(twin.Kq[a, b]), float(twin.Cq[a, b]))
+                 for i in range(twin.n) for a in range(5) for b in range(5)
+                 if twin.Kq[a, b] != 0.0 or twin.Cq[a, b] != 0.0]
+        b_idx = np.array([[t[0] for t in terms], [t[1] for t in terms]], dtype=np.int64)
+        b_coef = np.array([[t[2] for t in terms], [t[3] for t in terms]], dtype=float)
+        Q0 = twin.Q0.ravel().copy()
+        tyre_p = step_params(twin.tyre)
+        k_z = twin.k_z.copy()
+        wheel_r = np.asarray(twin.r_wheel, dtype=np.int64)
+        start_steady = opt.start_at_speed
+        # roads: profiles are Python callables, evaluated on the arc lengths of their wheels
+        sides = []
+        for s, side in enumerate(rl.SIDES):
+            height, slope = _evaluators(twin.profiles[side])
+            if height is None:
+                continue
+            ws = list(range(s, nw, 2))                 # the wheels of that side
+            road_mode[s::2] = 1 if slope is not None else 2
+            sides.append((ws, [float(twin.path_radius[j]) for j in ws], height, slope,
+                          isinstance(height([0.0]), list), road[0, s::2], road[1, s::2]))
+
         read_joints = [int(j) for j in twin.read_joints]
-        ctrl = twin.ctrl_joints
-        knuckles, wheels, chassis = twin.knuckles, twin.wheels, twin.chassis
-        path_r = twin.path_radius
-        left = twin.is_left
-        prof_l, prof_r = twin.profiles["left"], twin.profiles["right"]
-        flat = prof_l is None and prof_r is None
-        two_pi = 2.0 * math.pi
-        ki, kp = drive.speed_ki_Nm_per_rad, drive.speed_kp_Nms_per_rad
+        ctrl, knuckles, wheels, chassis = twin.ctrl_joints, twin.knuckles, twin.wheels, twin.chassis
         getJointStates, getLinkStates = pb.getJointStates, pb.getLinkStates
         setArray, applyF, applyT = pb.setJointMotorControlArray, pb.applyExternalForce, pb.applyExternalTorque
         TORQUE, WORLD, LINK = pb.TORQUE_CONTROL, pb.WORLD_FRAME, pb.LINK_FRAME
         step = pb.stepSimulation
-        n = twin.n
-        first = True
-        prev_row = -1
-        # per-wheel constants as Python lists: the wheel loop is scalar ``math`` (numpy's
-        # per-call overhead on 8-element arrays costs ~3x more, twin.md 2.2 b)
-        wheel_r = [int(j) for j in r_wh]
-        path_rl = [float(x) for x in path_r]
-        left_l = [bool(x) for x in left]
-        i_left = [j for j in range(nw) if left_l[j]]
-        i_right = [j for j in range(nw) if not left_l[j]]
-        cz = tp.radial_damping_Ns_per_m
-        arm_r = [int(j) for j in r_arm]
-        kn_r = [int(j) for j in r_kn]
-        sigma_dt = sigma > 0.0
-        kappa = [0.0] * nw
-        tana = [0.0] * nw
-        h_prev = [0.0] * nw
-        fiala = fiala_forces_scalar
-        atan2, sqrt, sin, cos, atan, exp = math.atan2, math.sqrt, math.sin, math.cos, math.atan, math.exp
-        integral = st.integral
-        sides = [(i_left, *_evaluators(prof_l)), (i_right, *_evaluators(prof_r))]
-        fast_side = {}
-        for idx_side, prof, _ in sides:
-            is_list = prof is not None and isinstance(prof([0.0]), list)
-            for j in idx_side:
-                fast_side[j] = is_list
-        t_k, v_k, a_k = list(schedule.t_s), list(schedule.speed_mps), list(schedule.sideslip_rad)
-        knot = 0
-        z8 = [0.0] * nw
+        flatten = chain.from_iterable
+        atan2, two_pi = math.atan2, 2.0 * math.pi
         reaction = buf.reaction
         origin = (0.0, 0.0, 0.0)
+        rec = -1
         for k in range(n_steps + 1):
             js = getJointStates(body, read_joints, c)
             ls = getLinkStates(body, knuckles, 1, 1, c)   # velocities, forward kinematics
-            q = [s_[0] for s_ in js]
-            qd = [s_[1] for s_ in js]
-            hxs, hys, vxs, vys, spins, pz, vz, px, py = [], [], [], [], [], [], [], [], []
-            for j in range(nw):
-                s_ = ls[j]
-                x_, y_, z_, w_ = s_[1]
-                hx = 1.0 - 2.0 * (y_ * y_ + z_ * z_)
-                hy = 2.0 * (x_ * y_ + w_ * z_)
-                nrm = sqrt(hx * hx + hy * hy)
-                hx /= nrm
-                hy /= nrm
-                wv = s_[7]
-                spin = qd[wheel_r[j]] + (2.0 * (x_ * y_ - w_ * z_) * wv[0]
-                                         + (1.0 - 2.0 * (x_ * x_ + z_ * z_)) * wv[1]
-                                         + 2.0 * (y_ * z_ + w_ * x_) * wv[2])
-                v = s_[6]
-                hxs.append(hx)
-                hys.append(hy)
-                vxs.append(v[0] * hx + v[1] * hy)
-                vys.append(-v[0] * hy + v[1] * hx)
-                spins.append(spin)
-                pos = s_[0]
-                px.append(pos[0])
-                py.append(pos[1])
-                pz.append(pos[2])
-                vz.append(v[2])
-            if prev_row >= 0:
-                buf.nxt[prev_row] = [x for s_ in ls for x in s_[6]] + spins
-                prev_row = -1
+            pack_js(js_raw, 0, *[s_[0] for s_ in js], *[s_[1] for s_ in js])
+            pack_ls(ls_raw, 0, *flatten([s_[0] + s_[1] + s_[6] + s_[7] for s_ in ls]))
+            for ws, radii, height, slope, as_list, h_out, dh_out in sides:
+                s_arc = [(atan2(ls[j][0][1], ls[j][0][0]) % two_pi) * r for j, r in zip(ws, radii)]
+                if not as_list:
+                    s_arc = np.array(s_arc)
+                h_out[:] = height(s_arc)
+                if slope is not None:
+                    dh_out[:] = slope(s_arc)
+            _wheel_kinematics(lk, jq, wheel_r, road, road_mode, h_prev, k, dt, W, buf.nxt, rec)
             if k == n_steps:
                 break
-            t = k * dt
-            # -- setpoints (piecewise linear) ------------------------------------------------
-            while knot + 1 < len(t_k) and t >= t_k[knot + 1]:
-                knot += 1
-            if knot + 1 < len(t_k):
-                u = (t - t_k[knot]) / (t_k[knot + 1] - t_k[knot])
-                v_ref = v_k[knot] + u * (v_k[knot + 1] - v_k[knot])
-                alpha_ref = a_k[knot] + u * (a_k[knot + 1] - a_k[knot])
-                alpha_rate = (a_k[knot + 1] - a_k[knot]) / (t_k[knot + 1] - t_k[knot])
-            else:
-                v_ref, alpha_ref, alpha_rate = v_k[knot], a_k[knot], 0.0
-            w_ref = v_ref / R
-            stroke = a_st * sin(alpha_ref)
-            stroke_rate = a_st * cos(alpha_ref) * alpha_rate
-            # -- road under each wheel --------------------------------------------------------
-            if flat:
-                zr = z8
-                zr_rate = z8
-            else:
-                zr = [0.0] * nw
-                zr_rate = [0.0] * nw
-                for idx_side, prof, slope in sides:
-                    if prof is None:
-                        continue
-                    s_arc = [(atan2(py[j], px[j]) % two_pi) * path_rl[j] for j in idx_side]
-                    if fast_side[idx_side[0]]:
-                        h = prof(s_arc)
-                        dh = slope(s_arc)
-                    else:
-                        s_np = np.array(s_arc)
-                        h = np.asarray(prof(s_np), dtype=float).tolist()
-                        dh = np.asarray(slope(s_np), dtype=float).tolist() \
-                            if slope is not None else None
-                    for m, j in enumerate(idx_side):
-                        zr[j] = h[m]
-                        if dh is not None:              # dz/dt = dz/ds * ds/dt
-                            zr_rate[j] = dh[m] * vxs[j]
-                        elif not first:                 # a plain callable: backward difference
-                            zr_rate[j] = (h[m] - h_prev[j]) / dt
-                h_prev = zr
-            # -- tyres (aptlab.tyre, scalar path) ---------------------------------------------
-            # disc contact (tyre.normal_force_N), transient slips (tyre.transient_slip)
-            fz_l, fx_l, fy_l, mz_l, my_l, al_l, Fl, Ml, cpl, re_l = [], [], [], [], [], [], [], [], [], []
+            step_tyres(tyre_p, k_z, tyre_in, slip, k == 0 and start_steady, dt, tyre_out)
+            rec = k // every if k % every == 0 else -1
+            drag = _generalized_forces(jq, W, tyre_out, slip, lk, k, sched, cst, susp, susp_r,
+                                       b_idx, b_coef, Q0, state, Q, wrench, buf.raw, rec)
+            setArray(body, ctrl, TORQUE, forces=Q.tolist(), physicsClientId=c)
+            # external forces (they last one step); positional arguments: pybullet parses
+            # keywords noticeably slower
+            Fl, Ml, Pl = wrench.tolist()
             for j in range(nw):
-                depth = r0 - (pz[j] - zr[j])
-                if depth > 0.0:
-                    fz = k_z_l[j] * depth + cz * (zr_rate[j] - vz[j])
-                    fz = fz if fz > 0.0 else 0.0
-                    r_e = r0 - depth
-                else:
-                    fz = 0.0
-                    r_e = r0
-                vx, vy = vxs[j], vys[j]
-                avx = abs(vx)
-                w_slip = spins[j] * r_e - vx
-                if (first and opt.start_at_speed) or not sigma_dt:
-                    kappa[j] = w_slip / avx if avx > 0.0 else 0.0
-                    tana[j] = vy / avx if avx > 0.0 else 0.0
-                else:
-                    a_ = avx * dt / sigma
-                    if a_ > 1e-12:
-                        dec = exp(-a_)
-                        phi = (1.0 - dec) / a_
-                    else:
-                        dec, phi = 1.0, 1.0
-                    gain = dt / sigma * phi
-                    kappa[j] = kappa[j] * dec + w_slip * gain
-                    tana[j] = tana[j] * dec + vy * gain
-                alpha = atan(tana[j])
-                fx, fy, mz, my, _ = fiala(tp, fz, kappa[j], alpha, vx, False, r_e)
-                hx, hy = hxs[j], hys[j]
-                Fl.append((fx * hx - fy * hy, fx * hy + fy * hx, fz))
-                Ml.append((-my * hy, my * hx, mz))
-                cpl.append((px[j], py[j], zr[j]))
-                fz_l.append(fz)
-                fx_l.append(fx)
-                fy_l.append(fy)
-                mz_l.append(mz)
-                my_l.append(my)
-                al_l.append(alpha)
-                re_l.append(r_e)
-            first = False
-            # -- force elements (generalized forces) ----------------------------------------
-            # Q = Q0 - Kq q - Cq qd per trolley, over the non-zero entries (Kq is diagonal
-            # for bearings placed symmetrically about the centre of gravity)
-            Qb = list(Q0_l)
-            for r_out, r_in, kq_, cq_ in bearing_terms:
-                Qb[r_out] -= kq_ * q[r_in] + cq_ * qd[r_in]
-            tau_arm = []
-            tau_kn = []
-            for j in range(nw):
-                ja, jk = arm_r[j], kn_r[j]
-                beta = q[ja]
-                cb = cos(beta)
-                f_spring = F0 + k_s_l[j] * L * sin(beta) + c_s_l[j] * L * cb * qd[ja]  # down
-                tau_arm.append(-L * cb * f_spring)
-                delta = q[jk]
-                cd = cos(delta)
-                f_link = (-k_tr * (-a_st * sin(delta) - stroke)
-                          - c_tr * (-a_st * cd * qd[jk] - stroke_rate))
-                tau_kn.append(-a_st * cd * f_link)
-            if k_bar:
-                for i in range(n):
-                    d = k_bar * (q[arm_r[2 * i]] - q[arm_r[2 * i + 1]])
-                    tau_arm[2 * i] -= d
-                    tau_arm[2 * i + 1] += d
-            # -- drive: PI on shaft speed, limited by torque and power ------------------------
-            w = qd[0]
-            if k == 0 and opt.start_at_speed and ki > 0.0:
-                # preset the integrator to the rig's resistive torque about the shaft axis
-                # (tyre forces and moments, aero drag at R) in steady free rolling, where the
-                # longitudinal force balances the rolling-resistance moment, fx = my / r_e
-                tau_res = 0.0
-                for j in range(nw):
-                    fxs = my_l[j] / re_l[j]
-                    fwx = fxs * hxs[j] - fy_l[j] * hys[j]
-                    fwy = fxs * hys[j] + fy_l[j] * hxs[j]
-                    tau_res -= px[j] * fwy - py[j] * fwx + mz_l[j]
-                tau_res += n * drag_k * (w * R) * abs(w * R) * R
-                integral = tau_res / ki
-            e = w_ref - w
-            tau_u = kp * e + ki * integral
-            tau_lim = min(drive.max_torque_Nm, p_avail / max(abs(w), 1e-6))
-            tau = min(max(tau_u, -tau_lim), tau_lim)
-            if tau == tau_u or (tau_u > tau_lim and e < 0) or (tau_u < -tau_lim and e > 0):
-                integral += e * dt                       # no wind-up while saturated
-            setArray(body, ctrl, TORQUE, forces=[tau, *Qb, *tau_arm, *tau_kn], physicsClientId=c)
-            # -- external forces (they last one step) -----------------------------------------
-            # (positional arguments: pybullet parses keywords noticeably slower)
-            for j in range(nw):
-                applyF(body, wheels[j], Fl[j], cpl[j], WORLD, c)
+                applyF(body, wheels[j], Fl[j], Pl[j], WORLD, c)
                 applyT(body, wheels[j], Ml[j], WORLD, c)
-            v_c = w * R
-            drag = (-drag_k * v_c * abs(v_c), 0.0, 0.0)
+            drag_v = (drag, 0.0, 0.0)
             for j in chassis:
-                applyF(body, j, drag, origin, LINK, c)
-            # -- record ---------------------------------------------------------------------
-            if k % every == 0:
-                r = k // every
-                buf.raw[r] = (q + qd + hxs + hys + pz + [x for s_ in ls for x in s_[6]] + spins
-                              + fz_l + fx_l + fy_l + mz_l + my_l + kappa + al_l + zr
-                              + [tau, w_ref, alpha_ref, stroke])
-                prev_row = r
+                applyF(body, j, drag_v, origin, LINK, c)
             step(c)
-            if reaction is not None and prev_row >= 0:
-                reaction[prev_row] = pb.getJointState(body, twin.idx.rotor, physicsClientId=c)[2]
+            if reaction is not None and rec >= 0:
+                reaction[rec] = pb.getJointState(body, twin.idx.rotor, physicsClientId=c)[2]
         return _topics(twin, buf, schedule, n_rec, every * dt)
+
+
+_W_ROWS = 11
+"""Rows of the wheel-kinematics array: gap (centre height above the road) [m], its
+closing rate d(road z - centre z)/dt [m/s], v_x, v_y [m/s] (wheel frame), spin [rad/s]
+(the inputs of :func:`aptlab.tyre.step_tyres`); heading h_x, h_y [-]; centre x, y, z
+[m]; road height z_r [m]."""
+
+
+@njit(cache=True)
+def _wheel_kinematics(lk, jq, wheel_r, road, road_mode, h_prev, k, dt, W, nxt, prev_row):
+    """Wheel-frame kinematics of every wheel from its knuckle's link state (compiled).
+
+    ``lk`` (nw, 13): knuckle position [m], quaternion (x, y, z, w), linear [m/s] and
+    angular [rad/s] velocity, world axes; ``jq`` (2, nj): joint positions and velocities,
+    the wheels' spin joints at ``wheel_r``. Heading: the knuckle's x axis projected on the
+    road (ISO 8855); spin: the wheel joint's rate plus the knuckle's angular velocity
+    about its y axis (the axle). ``road`` (2, nw): road height [m] and slope [-] under
+    each wheel; the road's vertical velocity is slope x v_x (``road_mode`` 1), the
+    backward difference of the height (2: a plain callable, 0 at step ``k`` = 0), or 0
+    (0: flat). Fills ``W`` (rows in :data:`_W_ROWS`) and, if ``prev_row`` >= 0, that
+    row of ``nxt`` with the centre velocities and spins (the hub's inertia force).
+    """
+    qd = jq[1]
+    nw = lk.shape[0]
+    for j in range(nw):
+        x, y, z, w = lk[j, 3], lk[j, 4], lk[j, 5], lk[j, 6]
+        hx = 1.0 - 2.0 * (y * y + z * z)
+        hy = 2.0 * (x * y + w * z)
+        nrm = math.sqrt(hx * hx + hy * hy)
+        hx /= nrm
+        hy /= nrm
+        spin = qd[wheel_r[j]] + (2.0 * (x * y - w * z) * lk[j, 10]
+                                 + (1.0 - 2.0 * (x * x + z * z)) * lk[j, 11]
+                                 + 2.0 * (y * z + w * x) * lk[j, 12])
+        v0, v1, vz = lk[j, 7], lk[j, 8], lk[j, 9]
+        vx = v0 * hx + v1 * hy
+        zr = road[0, j]
+        if road_mode[j] == 1:                  # dz/dt = dz/ds * ds/dt
+            zr_rate = road[1, j] * vx
+        elif road_mode[j] == 2 and k > 0:
+            zr_rate = (zr - h_prev[j]) / dt
+        else:
+            zr_rate = 0.0
+        h_prev[j] = zr
+        W[0, j] = lk[j, 2] - zr
+        W[1, j] = zr_rate - vz
+        W[2, j] = vx
+        W[3, j] = -v0 * hy + v1 * hx
+        W[4, j] = spin
+        W[5, j] = hx
+        W[6, j] = hy
+        W[7, j] = lk[j, 0]
+        W[8, j] = lk[j, 1]
+        W[9, j] = lk[j, 2]
+        W[10, j] = zr
+        if prev_row >= 0:
+            nxt[prev_row, 3 * j] = v0
+            nxt[prev_row, 3 * j + 1] = v1
+            nxt[prev_row, 3 * j + 2] = vz
+            nxt[prev_row, 3 * nw + j] = spin
+
+
+@njit(cache=True)
+def _generalized_forces(jq, W, tyre, slip, lk, k, sched, cst, susp, susp_r, b_idx, b_coef, Q0,
+                        state, Q, wrench, raw, rec):
+    """Force elements, drive, tyre wrenches and the record of one step (compiled).
+
+    Fills ``Q`` with the ``TORQUE_CONTROL`` forces of ``Twin.ctrl_joints``: the shaft
+    motor (PI on shaft speed, limited by torque and power, no integration while
+    saturated; the integral in ``state[0]``, preset at step 0 to the rig's resistive
+    torque when starting at speed), the rail bearings Q0 - Kq q - Cq qd (non-zero
+    terms ``b_idx``/``b_coef``), the suspension torques -L cos(beta) (F0 + k L sin(beta)
+    + c L cos(beta) beta_dot) (Fig 3) and the stiff bar (Fig 17), and the tie-rod torques
+    on the knuckles. Fills ``wrench`` with each tyre's force and moment [N, N m] (world
+    axes) and contact point [m], and row ``rec`` of ``raw`` (:class:`_Buffers`) if
+    ``rec`` >= 0. Returns the aerodynamic drag on each chassis along its x axis [N]
+    (eq 5). ``cst``: the constants listed at the top; ``sched`` (3, knots): the
+    schedule; ``tyre``: :func:`aptlab.tyre.step_tyres`' output.
+    """
+    dt, R, L, F0, k_bar, a_st, k_tr, c_tr = cst[0], cst[1], cst[2], cst[3], cst[4], cst[5], cst[6], cst[7]
+    kp, ki, max_torque, p_avail, drag_k, preset = cst[8], cst[9], cst[10], cst[11], cst[12], cst[13]
+    q, qd = jq[0], jq[1]
+    nw = W.shape[1]
+    n = nw // 2
+    # setpoints, piecewise linear in time, held after the last knot
+    t = k * dt
+    nk = sched.shape[1]
+    knot = 0
+    while knot + 1 < nk and t >= sched[0, knot + 1]:
+        knot += 1
+    if knot + 1 < nk:
+        t0, t1 = sched[0, knot], sched[0, knot + 1]
+        u = (t - t0) / (t1 - t0)
+        v_ref = sched[1, knot] + u * (sched[1, knot + 1] - sched[1, knot])
+        alpha_ref = sched[2, knot] + u * (sched[2, knot + 1] - sched[2, knot])
+        alpha_rate = (sched[2, knot + 1] - sched[2, knot]) / (t1 - t0)
+    else:
+        v_ref, alpha_ref, alpha_rate = sched[1, knot], sched[2, knot], 0.0
+    w_ref = v_ref / R
+    stroke = a_st * math.sin(alpha_ref)
+    stroke_rate = a_st * math.cos(alpha_ref) * alpha_rate
+    # rail bearings
+    for i in range(Q0.shape[0]):
+        Q[1 + i] = Q0[i]
+    for m in range(b_idx.shape[1]):
+        r = b_idx[1, m]
+        Q[1 + b_idx[0, m]] -= b_coef[0, m] * q[r] + b_coef[1, m] * qd[r]
+    # suspension and tie rod
+    o_arm = 1 + Q0.shape[0]
+    o_kn = o_arm + nw
+    for j in range(nw):
+        ja, jk = susp_r[0, j], susp_r[1, j]
+        beta = q[ja]
+        cb = math.cos(beta)
+        f_spring = F0 + susp[0, j] * L * math.sin(beta) + susp[1, j] * L * cb * qd[ja]  # down
+        Q[o_arm + j] = -L * cb * f_spring
+        delta = q[jk]
+        cd = math.cos(delta)
+        f_link = (-k_tr * (-a_st * math.sin(delta) - stroke)
+                  - c_tr * (-a_st * cd * qd[jk] - stroke_rate))
+        Q[o_kn + j] = -a_st * cd * f_link
+    if k_bar != 0.0:
+        for i in range(n):
+            d = k_bar * (q[susp_r[0, 2 * i]] - q[susp_r[0, 2 * i + 1]])
+            Q[o_arm + 2 * i] -= d
+            Q[o_arm + 2 * i + 1] += d
+    # drive
+    w = qd[0]
+    integral = state[0]
+    if k == 0 and preset != 0.0 and ki > 0.0:
+        # the rig's resistive torque about the shaft axis (tyre forces and moments, aero
+        # drag at R) in steady free rolling, where fx balances the rolling resistance,
+        # fx = my / r_e
+        tau_res = 0.0
+        for j in range(nw):
+            fxs = tyre[4, j] / tyre[6, j]
+            fwx = fxs * W[5, j] - tyre[2, j] * W[6, j]
+            fwy = fxs * W[6, j] + tyre[2, j] * W[5, j]
+            tau_res -= W[7, j] * fwy - W[8, j] * fwx + tyre[3, j]
+        tau_res += n * drag_k * (w * R) * abs(w * R) * R
+        integral = tau_res / ki
+    e = w_ref - w
+    tau_u = kp * e + ki * integral
+    tau_lim = min(max_torque, p_avail / max(abs(w), 1e-6))
+    tau = min(max(tau_u, -tau_lim), tau_lim)
+    if tau == tau_u or (tau_u > tau_lim and e < 0) or (tau_u < -tau_lim and e > 0):
+        integral += e * dt
+    state[0] = integral
+    Q[0] = tau
+    # tyre wrenches, world axes
+    for j in range(nw):
+        hx, hy = W[5, j], W[6, j]
+        fz, fx, fy, mz, my = tyre[0, j], tyre[1, j], tyre[2, j], tyre[3, j], tyre[4, j]
+        wrench[0, j, 0] = fx * hx - fy * hy
+        wrench[0, j, 1] = fx * hy + fy * hx
+        wrench[0, j, 2] = fz
+        wrench[1, j, 0] = -my * hy
+        wrench[1, j, 1] = my * hx
+        wrench[1, j, 2] = mz
+        wrench[2, j, 0] = W[7, j]
+        wrench[2, j, 1] = W[8, j]
+        wrench[2, j, 2] = W[10, j]
+    if rec >= 0:
+        row = raw[rec]
+        nj = q.shape[0]
+        row[:nj] = q
+        row[nj:2 * nj] = qd
+        o = 2 * nj
+        for j in range(nw):
+            row[o + j] = W[5, j]
+            row[o + nw + j] = W[6, j]
+            row[o + 2 * nw + j] = W[9, j]
+            row[o + 3 * nw + 3 * j] = lk[j, 7]
+            row[o + 3 * nw + 3 * j + 1] = lk[j, 8]
+            row[o + 3 * nw + 3 * j + 2] = lk[j, 9]
+            row[o + 6 * nw + j] = W[4, j]
+            ot = o + 7 * nw
+            for f in range(5):                  # fz, fx, fy, mz, my
+                row[ot + f * nw + j] = tyre[f, j]
+            row[ot + 5 * nw + j] = slip[0, j]
+            row[ot + 6 * nw + j] = tyre[5, j]
+            row[ot + 7 * nw + j] = W[10, j]
+        od = o + 15 * nw
+        row[od] = tau
+        row[od + 1] = w_ref
+        row[od + 2] = alpha_ref
+        row[od + 3] = stroke
+    v_c = w * R
+    return -drag_k * v_c * abs(v_c)
 
 
 def _evaluators(profile):
