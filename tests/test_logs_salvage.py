@@ -257,6 +257,26 @@ def test_a_cut_chunk_delivers_its_complete_messages_and_nothing_else(tmp_path):
     assert partial_total > 0  # the sweep does reach messages inside cut chunks
 
 
+@pytest.mark.parametrize("comp", ["zstd", "lz4"])
+def test_a_cut_compressed_chunk_delivers_what_its_stream_decompresses(comp, tmp_path):
+    """256 kB chunks span several zstd (128 KiB) or lz4 (64 KiB) blocks: a cut through
+    one delivers the messages of the blocks before the cut, unverified, and the
+    report still covers the rest."""
+    path = write_run(tmp_path / "run.mcap", ORIGINAL, compression=comp, chunk_size=256_000)
+    data = path.read_bytes()
+    chunks = chunk_contents(data)
+    s, e = chunks[1][:2]
+    partial = []
+    for frac in (0.3, 0.6, 0.9):
+        cut = int(s + frac * (e - s))
+        path.write_bytes(data[:cut])
+        log = read_run(path, quality=False)
+        check_cut(log, comp, data, chunks, cut)
+        check_run_identity(log, data, cut)
+        partial.append(log.salvage.unverified_messages)
+    assert partial == sorted(partial) and 0 < partial[-1] < len(chunks[1][3]), partial
+
+
 def test_flipped_bytes_in_a_chunk_lose_that_chunk_only(written, tmp_path):
     comp, data, chunks = written
     for k in (1, len(chunks) // 2, len(chunks) - 1):
