@@ -173,16 +173,19 @@ def test_trolley_variations_change_only_their_trolley():
     assert max(abs(b1[f"b{k}_fy_N"][-1]) for k in range(1, 9)) < 1.0
 
 
-def test_fast_profile_evaluators_are_the_profiles():
-    """The twin's fast evaluation of periodic roads equals aptlab.road's own."""
+def test_compiled_roads_are_the_profiles():
+    """The step's compiled evaluation of periodic roads equals aptlab.road's own."""
     from aptlab import road
-    from aptlab.twin.sim import _evaluators
+    from aptlab.twin.sim import ROAD_SINE, ROAD_TABLE, _road_at, _road_spec
     s = np.random.default_rng(0).uniform(-100.0, 200.0, 5000)
-    for profile in (road.iso8608("C", path_length_m=2 * math.pi * 9.0, seed=3),
-                    road.sinusoid(2.5, 0.05, path_length_m=2 * math.pi * 9.0, phase_rad=0.3)):
-        height, slope = _evaluators(profile)
-        assert np.allclose(height(s), profile.height_m(s), rtol=0, atol=1e-12)
-        assert np.allclose(slope(s), profile.slope(s), rtol=0, atol=1e-10)
+    for profile, kind in ((road.iso8608("C", path_length_m=2 * math.pi * 9.0, seed=3), ROAD_TABLE),
+                          (road.sinusoid(2.5, 0.05, path_length_m=2 * math.pi * 9.0,
+                                         phase_rad=0.3), ROAD_SINE)):
+        mode, par, table, height, slope = _road_spec(profile)
+        assert (mode, height, slope) == (kind, None, None)
+        z, dz = np.array([_road_at(mode, par, table, x) for x in s]).T
+        assert np.allclose(z, profile.height_m(s), rtol=0, atol=1e-12)
+        assert np.allclose(dz, profile.slope(s), rtol=0, atol=1e-10)
 
 
 def test_wheel_lift_off_gives_zero_force_and_no_nan():

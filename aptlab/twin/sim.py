@@ -7,23 +7,24 @@ only around the pybullet calls and the arithmetic compiled with numba
 1. read every joint state and the eight knuckle link states (one batched call each,
    ``computeForwardKinematics=1``: otherwise poses are one step old, twin.md 4) and
    pack the tuples into arrays (``struct.pack_into``);
-2. road height and slope under each wheel from its profile, at the arc length of
-   the wheel centre's angle (:func:`_evaluators`);
-3. :func:`_wheel_kinematics`: heading, wheel-frame velocity and spin of each wheel;
-4. :func:`aptlab.tyre.step_tyres`: single-point disc contact on the road height under
+2. :func:`_wheel_kinematics`: heading, wheel-frame velocity and spin of each wheel;
+   road height and slope under it at the arc length of the wheel centre's angle
+   (:func:`_road_spec`: sinusoids and node tables compiled, other profiles called
+   from Python before);
+3. :func:`aptlab.tyre.step_tyres`: single-point disc contact on the road height under
    the wheel centre (Chrono ``Synchronize``), transient slips by the relaxation length
    (Pacejka ch. 7, the exact first-order update of :func:`aptlab.tyre.transient_slip`),
    Fiala forces with rolling resistance f = f0 + K V^2 (eq 4);
-5. :func:`_generalized_forces`: generalized forces of the force elements, applied as
+4. :func:`_generalized_forces`: generalized forces of the force elements, applied as
    ``TORQUE_CONTROL`` on their joints in one ``setJointMotorControlArray`` call: rail
    bearings (linear springs and dampers per bearing, linearized kinematics
    :func:`~aptlab.twin.rig.bearing_jacobian`), suspension springs with preload and
    dampers, the stiff bar (Fig 17), the tie rod, and the shaft motor with its PI speed
    controller limited by torque and power; the tyre wrenches in world axes; the
    recorded row;
-6. external forces (they last one step, so applied every step): tyre forces at the
+5. external forces (they last one step, so applied every step): tyre forces at the
    contact points, tyre moments, aerodynamic drag (eq 5) at each chassis;
-7. ``stepSimulation``.
+6. ``stepSimulation``.
 
 The compiled functions do plain Python's arithmetic operation for operation (no
 ``fastmath``), so they give the numbers the interpreter would.
@@ -475,8 +476,7 @@ class _Recorder:
         pack_ls = struct.Struct(f"{13 * nw}d").pack_into
         ls_raw = bytearray(8 * 13 * nw)
         lk = np.frombuffer(ls_raw).reshape(nw, 13)     # knuckles: position, quaternion, v, omega
-        road = np.zeros((2, nw))                       # road height [m], slope [-] per wheel
-        road_mode = np.zeros(nw, dtype=np.int64)       # 0 flat, 1 slope, 2 backward difference
+        road = np.zeros((2, nw))           # height [m], slope [-] per wheel, from Python profiles
         h_prev = np.zeros(nw)
         W = np.zeros((_W_ROWS, nw))                    # wheel kinematics (_wheel_kinematics)
         tyre_in = W[:5]                                # the rows tyre.step_tyres reads
@@ -512,17 +512,21 @@ class _Recorder:
         k_z = twin.k_z.copy()
         wheel_r = np.asarray(twin.r_wheel, dtype=np.int64)
         start_steady = opt.start_at_speed
-        # roads: profiles are Python callables, evaluated on the arc lengths of their wheels
-        sides = []
-        for s, side in enumerate(rl.SIDES):
-            height, slope = _evaluators(twin.profiles[side])
-            if height is None:
-                continue
-            ws = list(range(s, nw, 2))                 # the wheels of that side
-            road_mode[s::2] = 1 if slope is not None else 2
-            sides.append((ws, [float(twin.path_radius[j]) for j in ws], height, slope,
-                          isinstance(height([0.0]), list), road[0, s::2], road[1, s::2]))
-
+        # roads (_road_spec): per side, a compiled profile or one called from Python
+        specs = [_road_spec(twin.profiles[side]) for side in rl.SIDES]
+        road_mode = np.array([sp[0] for sp in specs], dtype=np.int64)
+        road_par = np.array([sp[1] for sp in specs])
+        m = max(sp[2].shape[1] for sp in specs)
+        road_tab = np.zeros((2, 3, m))
+        for s, sp in enumerate(specs):
+            road_tab[s, :, :sp[2].shape[1]] = sp[2]
+        path_r = np.asarray(twin.path_radius, dtype=float)
+        py_sides = []
+        for s, (_, _, _, height, slope) in enumerate(specs):
+            if height is not None:
+                ws = list(range(s, nw, 2))             # the wheels of that side
+                py_sides.append((ws, [float(path_r[j]) for j in ws], height, slope,
+                                 road[0, s::2], road[1, s::2]))
         read_joints = [int(j) for j in twin.read_joints]
         ctrl, knuckles, wheels, chassis = twin.ctrl_joints, twin.knuckles, twin.wheels, twin.chassis
         getJointStates, getLinkStates = pb.getJointStates, pb.getLinkStates
@@ -539,14 +543,14 @@ class _Recorder:
             ls = getLinkStates(body, knuckles, 1, 1, c)   # velocities, forward kinematics
             pack_js(js_raw, 0, *[s_[0] for s_ in js], *[s_[1] for s_ in js])
             pack_ls(ls_raw, 0, *flatten([s_[0] + s_[1] + s_[6] + s_[7] for s_ in ls]))
-            for ws, radii, height, slope, as_list, h_out, dh_out in sides:
-                s_arc = [(atan2(ls[j][0][1], ls[j][0][0]) % two_pi) * r for j, r in zip(ws, radii)]
-                if not as_list:
-                    s_arc = np.array(s_arc)
+            for ws, radii, height, slope, h_out, dh_out in py_sides:
+                s_arc = np.array([(atan2(ls[j][0][1], ls[j][0][0]) % two_pi) * r
+                                  for j, r in zip(ws, radii)])
                 h_out[:] = height(s_arc)
                 if slope is not None:
                     dh_out[:] = slope(s_arc)
-            _wheel_kinematics(lk, jq, wheel_r, road, road_mode, h_prev, k, dt, W, buf.nxt, rec)
+            _wheel_kinematics(lk, jq, wheel_r, path_r, road_mode, road_par, road_tab, road,
+                              h_prev, k, dt, W, buf.nxt, rec)
             if k == n_steps:
                 break
             step_tyres(tyre_p, k_z, tyre_in, slip, k == 0 and start_steady, dt, tyre_out)
@@ -577,21 +581,26 @@ closing rate d(road z - centre z)/dt [m/s], v_x, v_y [m/s] (wheel frame), spin [
 
 
 @njit(cache=True)
-def _wheel_kinematics(lk, jq, wheel_r, road, road_mode, h_prev, k, dt, W, nxt, prev_row):
+def _wheel_kinematics(lk, jq, wheel_r, path_r, road_mode, road_par, road_tab, road, h_prev, k,
+                      dt, W, nxt, prev_row):
     """Wheel-frame kinematics of every wheel from its knuckle's link state (compiled).
 
     ``lk`` (nw, 13): knuckle position [m], quaternion (x, y, z, w), linear [m/s] and
     angular [rad/s] velocity, world axes; ``jq`` (2, nj): joint positions and velocities,
     the wheels' spin joints at ``wheel_r``. Heading: the knuckle's x axis projected on the
     road (ISO 8855); spin: the wheel joint's rate plus the knuckle's angular velocity
-    about its y axis (the axle). ``road`` (2, nw): road height [m] and slope [-] under
-    each wheel; the road's vertical velocity is slope x v_x (``road_mode`` 1), the
-    backward difference of the height (2: a plain callable, 0 at step ``k`` = 0), or 0
-    (0: flat). Fills ``W`` (rows in :data:`_W_ROWS`) and, if ``prev_row`` >= 0, that
-    row of ``nxt`` with the centre velocities and spins (the hub's inertia force).
+    about its y axis (the axle). The road under wheel j (side j % 2, ``road_mode`` and
+    ``road_par``/``road_tab`` of :func:`_road_spec`): a compiled profile at the arc
+    length ``path_r`` x the wheel centre's angle, or ``road`` (2, nw), the height [m]
+    and slope [-] a Python profile gave; the road's vertical velocity is slope x v_x,
+    or the backward difference of the height over ``dt`` (0 at step ``k`` = 0) for a
+    profile without slope. Fills ``W`` (rows in :data:`_W_ROWS`) and, if ``prev_row``
+    >= 0, that row of ``nxt`` with the centre velocities and spins (the hub's inertia
+    force).
     """
     qd = jq[1]
     nw = lk.shape[0]
+    two_pi = 2.0 * math.pi
     for j in range(nw):
         x, y, z, w = lk[j, 3], lk[j, 4], lk[j, 5], lk[j, 6]
         hx = 1.0 - 2.0 * (y * y + z * z)
@@ -604,13 +613,20 @@ def _wheel_kinematics(lk, jq, wheel_r, road, road_mode, h_prev, k, dt, W, nxt, p
                                  + 2.0 * (y * z + w * x) * lk[j, 12])
         v0, v1, vz = lk[j, 7], lk[j, 8], lk[j, 9]
         vx = v0 * hx + v1 * hy
-        zr = road[0, j]
-        if road_mode[j] == 1:                  # dz/dt = dz/ds * ds/dt
-            zr_rate = road[1, j] * vx
-        elif road_mode[j] == 2 and k > 0:
-            zr_rate = (zr - h_prev[j]) / dt
+        side = j % 2
+        mode = road_mode[side]
+        if mode >= ROAD_SINE:
+            s_arc = (math.atan2(lk[j, 1], lk[j, 0]) % two_pi) * path_r[j]
+            zr, dz_ds = _road_at(mode, road_par[side], road_tab[side], s_arc)
+            zr_rate = dz_ds * vx                   # dz/dt = dz/ds * ds/dt
         else:
-            zr_rate = 0.0
+            zr = road[0, j]
+            if mode == ROAD_SLOPE:
+                zr_rate = road[1, j] * vx
+            elif mode == ROAD_DIFF and k > 0:
+                zr_rate = (zr - h_prev[j]) / dt
+            else:
+                zr_rate = 0.0
         h_prev[j] = zr
         W[0, j] = lk[j, 2] - zr
         W[1, j] = zr_rate - vz
@@ -759,48 +775,54 @@ def _generalized_forces(jq, W, tyre, slip, lk, k, sched, cst, susp, susp_r, b_id
     return -drag_k * v_c * abs(v_c)
 
 
-def _evaluators(profile):
-    """``(height, slope)`` callables of a profile; slope None for a plain callable.
+ROAD_FLAT, ROAD_SLOPE, ROAD_DIFF, ROAD_SINE, ROAD_TABLE = range(5)
+"""How the step gets the road under a wheel (:func:`_road_spec`): flat; a profile called
+from Python, with its slope or without (backward difference of the height); compiled,
+a periodic sinusoid or a periodic node table."""
 
-    They take a list (or array) of arc lengths and return a list or an array.
 
-    A periodic sampled profile (:class:`aptlab.road.SampledProfile`: ISO 8608, CSV) is
-    evaluated on its own nodes with ``np.interp`` over one period closed at the seam:
-    the same linear interpolation as its ``height_m``/``slope``, without the sort that
-    ``np.interp(..., period=)`` does on every call (~0.4 ms for a 5 600-node lap, which
-    would triple the cost of a twin step).
+def _road_spec(profile) -> tuple[int, np.ndarray, np.ndarray, Callable | None, Callable | None]:
+    """How the step evaluates ``profile``: ``(mode, par, table, height, slope)``.
+
+    A periodic :class:`aptlab.road.SinusoidProfile` is evaluated compiled
+    (:func:`_road_at`) from ``par`` = (A [m], 2 pi/lambda [1/m], phi [rad], period [m]); a
+    periodic :class:`aptlab.road.SampledProfile` (ISO 8608, CSV) from ``par`` = (s0 [m],
+    period [m], node count) and ``table`` (3, nodes): arc lengths, heights and slopes,
+    closed at the seam: the linear interpolation of its ``height_m``/``slope`` without
+    the sort that ``np.interp(..., period=)`` does on every call. Any other callable is
+    called from Python: ``height`` and ``slope`` (None: differentiated backwards in
+    time) of an array of arc lengths [m].
     """
+    par, table = np.zeros(4), np.zeros((3, 1))
     if profile is None:
-        return None, None
+        return ROAD_FLAT, par, table, None, None
     if type(profile).__name__ == "SinusoidProfile" and profile.period_m is not None:
-        # the same formula as aptlab.road.SinusoidProfile, in scalar math per wheel
-        # (4 numpy calls a side cost ~20 us a step); s is wrapped to the lap first
-        amp, k_w, ph, per = (profile.amplitude_m, 2.0 * math.pi / profile.wavelength_m,
-                             profile.phase_rad, profile.period_m)
-
-        def height(s, amp=amp, k_w=k_w, ph=ph, per=per):
-            return [amp * math.sin(k_w * (x % per) + ph) for x in s]
-
-        def slope(s, amp=amp, k_w=k_w, ph=ph, per=per):
-            return [amp * k_w * math.cos(k_w * (x % per) + ph) for x in s]
-
-        return height, slope
+        par[:] = (profile.amplitude_m, 2.0 * math.pi / profile.wavelength_m, profile.phase_rad,
+                  profile.period_m)
+        return ROAD_SINE, par, table, None, None
     nodes = getattr(profile, "s_m", None)
     period = getattr(profile, "period_m", None)
     if isinstance(nodes, np.ndarray) and period is not None and hasattr(profile, "dz_ds"):
         s0 = float(nodes[0])
-        xp = np.concatenate([nodes, [s0 + period]])
-        zp = np.concatenate([profile.z_m, profile.z_m[:1]])
-        dp = np.concatenate([profile.dz_ds, profile.dz_ds[:1]])
+        table = np.array([np.concatenate([nodes, [s0 + period]]),
+                          np.concatenate([profile.z_m, profile.z_m[:1]]),
+                          np.concatenate([profile.dz_ds, profile.dz_ds[:1]])], dtype=float)
+        par[:3] = (s0, period, table.shape[1])
+        return ROAD_TABLE, par, table, None, None
+    slope = getattr(profile, "slope", None)
+    return (ROAD_DIFF if slope is None else ROAD_SLOPE), par, table, profile, slope
 
-        def height(s, xp=xp, zp=zp, s0=s0, p=period):
-            return np.interp(np.mod(np.asarray(s, dtype=float) - s0, p) + s0, xp, zp)
 
-        def slope(s, xp=xp, dp=dp, s0=s0, p=period):
-            return np.interp(np.mod(np.asarray(s, dtype=float) - s0, p) + s0, xp, dp)
-
-        return height, slope
-    return profile, getattr(profile, "slope", None)
+@njit(cache=True)
+def _road_at(mode, par, table, s):
+    """Road height [m] and slope [-] at arc length ``s`` [m] of a compiled profile
+    (``ROAD_SINE`` or ``ROAD_TABLE``, ``par`` and ``table`` of :func:`_road_spec`)."""
+    if mode == ROAD_SINE:
+        x = par[1] * (s % par[3]) + par[2]
+        return par[0] * math.sin(x), par[0] * par[1] * math.cos(x)
+    m = int(par[2])
+    x = (s - par[0]) % par[1] + par[0]
+    return np.interp(x, table[0, :m], table[1, :m]), np.interp(x, table[0, :m], table[2, :m])
 
 
 def _topics(twin: Twin, buf: _Buffers, schedule: Schedule, n_rec: int,
