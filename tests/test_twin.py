@@ -176,7 +176,7 @@ def test_trolley_variations_change_only_their_trolley():
 def test_compiled_roads_are_the_profiles():
     """The step's compiled evaluation of periodic roads equals aptlab.road's own."""
     from aptlab import road
-    from aptlab.twin.sim import ROAD_SINE, ROAD_TABLE, _road_at, _road_spec
+    from aptlab.twin.sim import ROAD_SINE, ROAD_TABLE, _interp2, _road_at, _road_spec
     s = np.random.default_rng(0).uniform(-100.0, 200.0, 5000)
     for profile, kind in ((road.iso8608("C", path_length_m=2 * math.pi * 9.0, seed=3), ROAD_TABLE),
                           (road.sinusoid(2.5, 0.05, path_length_m=2 * math.pi * 9.0,
@@ -186,6 +186,11 @@ def test_compiled_roads_are_the_profiles():
         z, dz = np.array([_road_at(mode, par, table, x) for x in s]).T
         assert np.allclose(z, profile.height_m(s), rtol=0, atol=1e-12)
         assert np.allclose(dz, profile.slope(s), rtol=0, atol=1e-10)
+        if kind == ROAD_TABLE:                 # np.interp's arithmetic, to the bit
+            x = np.concatenate([np.mod(s - par[0], par[1]) + par[0], table[0], [-1e3, 1e3]])
+            got = np.array([_interp2(v, table[0], table[1], table[2]) for v in x]).T
+            assert np.array_equal(got, [np.interp(x, table[0], table[1]),
+                                        np.interp(x, table[0], table[2])])
 
 
 def test_wheel_lift_off_gives_zero_force_and_no_nan():

@@ -749,8 +749,9 @@ def _generalized_forces(jq, W, tyre, slip, lk, k, sched, cst, susp, susp_r, b_id
     if rec >= 0:
         row = raw[rec]
         nj = q.shape[0]
-        row[:nj] = q
-        row[nj:2 * nj] = qd
+        for i in range(nj):
+            row[i] = q[i]
+            row[nj + i] = qd[i]
         o = 2 * nj
         for j in range(nw):
             row[o + j] = W[5, j]
@@ -821,8 +822,33 @@ def _road_at(mode, par, table, s):
         x = par[1] * (s % par[3]) + par[2]
         return par[0] * math.sin(x), par[0] * par[1] * math.cos(x)
     m = int(par[2])
-    x = (s - par[0]) % par[1] + par[0]
-    return np.interp(x, table[0, :m], table[1, :m]), np.interp(x, table[0, :m], table[2, :m])
+    return _interp2((s - par[0]) % par[1] + par[0], table[0, :m], table[1, :m], table[2, :m])
+
+
+@njit(cache=True)
+def _interp2(x, xp, fa, fb):
+    """``np.interp(x, xp, fa)`` and ``np.interp(x, xp, fb)`` for finite tables, one search.
+
+    numpy's arithmetic (``arr_interp``): the node value at or beyond the ends and on a
+    node, else slope (fp[j+1] - fp[j]) / (xp[j+1] - xp[j]) times (x - xp[j]) plus fp[j];
+    numba's own ``np.interp`` gives the same numbers but takes seconds to compile.
+    """
+    n = xp.shape[0]
+    if x <= xp[0]:
+        return fa[0], fb[0]
+    if x >= xp[n - 1]:
+        return fa[n - 1], fb[n - 1]
+    lo, hi = 0, n - 1                          # xp[lo] <= x < xp[hi]
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xp[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    if xp[lo] == x:
+        return fa[lo], fb[lo]
+    dx, d = xp[hi] - xp[lo], x - xp[lo]
+    return (fa[hi] - fa[lo]) / dx * d + fa[lo], (fb[hi] - fb[lo]) / dx * d + fb[lo]
 
 
 def _topics(twin: Twin, buf: _Buffers, schedule: Schedule, n_rec: int,
