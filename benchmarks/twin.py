@@ -4,7 +4,9 @@ The paper's rough-road case (10 km/h, 50 mm sinusoid on the inner path) at dt = 
 In one process and one pybullet connection it times
 
 1. the full twin: joint and link reads, eight Fiala tyres, force elements, drive,
-   external forces, recording, ``stepSimulation``;
+   external forces, recording, ``stepSimulation`` (the arithmetic compiled by numba:
+   the first run of a process loads it from numba's cache, or compiles it on a new
+   machine; that time is printed and left out of the figure);
 2. bare ``stepSimulation`` on the same multibody, moving (the rig keeps turning, so
    Bullet's sleeping never kicks in), with nothing else in the loop;
 
@@ -40,6 +42,9 @@ def main() -> int:
     profile = road.sinusoid(2.5, 0.05, path_length_m=2 * math.pi * fac.geometry.inner_path_radius_m)
     twin = Twin(fac, {"left": profile}, TwinOptions(dt_s=dt))
     try:
+        t0 = time.process_time()
+        twin.run(dt, Schedule.constant(10.0 * KMH))
+        first = time.process_time() - t0
         full, bare = [], []
         steps = 2000
         for _ in range(3):
@@ -58,6 +63,8 @@ def main() -> int:
     print(f"twin: full {f:8.0f} steps/s | bare stepSimulation {b:8.0f} steps/s "
           f"({n_dof} DOF) | bare/full {b / f:5.2f}x | real-time factor at dt = 1 ms "
           f"{rtf:5.2f}x (target {TARGET_RTF:.0f}x: {'met' if rtf >= TARGET_RTF else 'NOT met'})")
+    print(f"twin: first run of the process {first:.2f} s (numba: the compiled step loaded from "
+          f"its cache, or compiled if none)")
     # steady reuse: one hour of the rough-road case at 100 Hz
     opts = TwinOptions(dt_s=dt, record_every=10)
     t0 = time.process_time()

@@ -486,7 +486,7 @@ class _Recorder:
         wrench = np.zeros((3, nw, 3))                  # tyre force, moment, contact point
         state = np.array([st.integral])
 
-        # constants of the step
+        # constants of the step, in the order _generalized_forces unpacks them
         drive = fac.drive
         aero = fac.aerodynamics
         cst = np.array([
@@ -660,8 +660,9 @@ def _generalized_forces(jq, W, tyre, slip, lk, k, sched, cst, susp, susp_r, b_id
     on the knuckles. Fills ``wrench`` with each tyre's force and moment [N, N m] (world
     axes) and contact point [m], and row ``rec`` of ``raw`` (:class:`_Buffers`) if
     ``rec`` >= 0. Returns the aerodynamic drag on each chassis along its x axis [N]
-    (eq 5). ``cst``: the constants listed at the top; ``sched`` (3, knots): the
-    schedule; ``tyre``: :func:`aptlab.tyre.step_tyres`' output.
+    (eq 5). ``cst``: the constants unpacked first; ``sched`` (3, knots): times [s],
+    speeds [m/s] and sideslips [rad] of the schedule; ``tyre``:
+    :func:`aptlab.tyre.step_tyres`' output.
     """
     dt, R, L, F0, k_bar, a_st, k_tr, c_tr = cst[0], cst[1], cst[2], cst[3], cst[4], cst[5], cst[6], cst[7]
     kp, ki, max_torque, p_avail, drag_k, preset = cst[8], cst[9], cst[10], cst[11], cst[12], cst[13]
