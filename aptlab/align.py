@@ -42,6 +42,21 @@ def align_by_angle(measured: RunLog, modelled: RunLog,
     return t, out
 
 
+def on_time_base(t_ns: np.ndarray, top: Topic | None, field_: str) -> np.ndarray | None:
+    """A measured field interpolated onto the time stamps ``t_ns`` [ns]; NaN where the
+    sensor has a gap (over 2.5 of its sample periods) or outside its span. None when the
+    topic or field is missing or holds under two samples."""
+    if top is None or field_ not in top.fields or len(top) < 2:
+        return None
+    x = np.interp(t_ns, top.t_ns, top.fields[field_])
+    period = np.median(np.diff(top.t_ns))
+    idx = np.clip(np.searchsorted(top.t_ns, t_ns), 1, len(top) - 1)
+    gap = (top.t_ns[idx] - top.t_ns[idx - 1]) > 2.5 * period
+    outside = (t_ns < top.t_ns[0]) | (t_ns > top.t_ns[-1])
+    x[gap | outside] = np.nan
+    return x
+
+
 def aligned_runlog(measured: RunLog, modelled: RunLog) -> RunLog:
     """The modelled run log on the measured shaft's time base, matched by shaft angle
     (:func:`align_by_angle`): after this, equal times are equal places on the track."""

@@ -54,6 +54,9 @@ class TwinSettings:
     profiles_file: str = cfg.text("", "TOML with [profiles.inner] and [profiles.outer] tables "
                                   "(aptlab.road); empty: flat, or the scenario a simulated run carries")
     estimate_rate_hz: float = cfg.quantity(1.0, 1000.0, "Hz", "rate of the stored estimates", default=10.0)
+    update: bool = cfg.flag(True, "before fusion, fit each trolley's damper rate and tyre stiffness "
+                            "to its measured strokes (aptlab.twin.updating)")
+    update_window_s: float = cfg.quantity(5.0, 3600.0, "s", "stretch of the run the update fits", default=30.0)
 
 
 @dataclass(frozen=True)
@@ -271,6 +274,7 @@ class ModelOutputs:
     estimated: RunLog | None = None
     fusion: Any = None              # aptlab.fusion.estimator.FusionResult
     comparison: Any = None          # aptlab.compare.Comparison
+    twin_update: Any = None         # aptlab.twin.updating.TwinUpdate
 
     def tables(self, estimate_rate_hz: float) -> dict[str, pd.DataFrame]:
         """The tables the store keeps: decimated estimates, fusion's calibration and
@@ -280,35 +284,79 @@ class ModelOutputs:
             out["estimates"] = _decimated_estimates(self.estimated, estimate_rate_hz)
         if self.fusion is not None:
             out["fusion"] = pd.DataFrame({"json": [json.dumps(self.fusion.summary(), default=float)]})
+        if self.twin_update is not None and self.twin_update.fits:
+            out["twin_update"] = pd.DataFrame(self.twin_update.to_dict()["trolleys"])
         if self.comparison is not None:
             out["compare_channels"] = self.comparison.channels
             out["compare_stations"] = self.comparison.stations
         return out
 
 
-def run_twin(runlog: RunLog, facility: Facility, config: PipelineConfig) -> RunLog:
+def run_twin(runlog: RunLog, facility: Facility, config: PipelineConfig, variations=(),
+             duration_s: float | None = None) -> RunLog:
     """The twin's prediction of a run: its setpoints, its road (the scenario it carries, or
-    the pipeline's ``[twin] profiles_file``), the model facility."""
+    the pipeline's ``[twin] profiles_file``), the model facility with ``variations``
+    (:class:`aptlab.twin.TrolleyVariation`), over its first ``duration_s`` (None: all)."""
     from aptlab.twin.model_run import profiles_of, twin_of_run
 
     tables = None
     if config.twin.profiles_file:
         tables = cfg.read_toml(config.twin.profiles_file, "road profile").get("profiles", {})
-    return twin_of_run(runlog, facility, profiles_of(runlog, facility, tables), dt_s=config.twin.dt_s)
+    return twin_of_run(runlog, facility, profiles_of(runlog, facility, tables), dt_s=config.twin.dt_s,
+                       variations=variations, duration_s=duration_s)
 
 
-def _twin_job(path: str, config_dict: dict[str, Any]) -> RunLog:
-    """Worker entry of :func:`replay`: read only what the twin needs and run it."""
+def update_run_twin(runlog: RunLog, modelled: RunLog, facility: Facility, config: PipelineConfig):
+    """The twin updated to the run's strokes (:func:`aptlab.twin.updating.update_twin`,
+    ``modelled`` the nominal twin of the run), or None when ``[twin] update`` is off."""
+    from aptlab.twin.updating import update_twin
+
+    if not config.twin.update:
+        return None
+    return update_twin(runlog, facility.geometry.n_trolleys,
+                       lambda v, d: run_twin(runlog, facility, config, v, d),
+                       window_s=config.twin.update_window_s, baseline=modelled)
+
+
+def fuse_run(runlog: RunLog, modelled: RunLog, facility: Facility, config: PipelineConfig,
+             hide_hubs: tuple[int, ...] = (), update=None):
+    """Fusion as the pipeline runs it: the twin updated to the run's strokes (if
+    ``[twin] update``; ``update`` if already done), then the filter with the updated
+    twin as prior. Returns the :class:`~aptlab.fusion.estimator.FusionResult` and the
+    :class:`~aptlab.twin.updating.TwinUpdate` (None when not updated)."""
+    from aptlab.fusion.estimator import fuse
+
+    update = update if update is not None else update_run_twin(runlog, modelled, facility, config)
+    if update is not None and update.modelled is not None:
+        modelled = update.modelled
+    rates = None
+    if update is not None:                 # a trolley the nominal twin explains has its rates
+        rates = {i: (0.0, 0.0) for i in update.consistent}
+        rates.update({f.trolley: (f.log_sigma["spring_scale"], f.log_sigma["damper_scale"])
+                      for f in update.fits})
+    return fuse(runlog, modelled, facility, hide_hubs=hide_hubs, suspension_uncertainty=rates), update
+
+
+def _twin_job(path: str, config_dict: dict[str, Any]):
+    """Worker entry of :func:`replay`: read only what the twin and its update need, run
+    them; returns the nominal twin's run and the update (None if off or no fusion)."""
     from aptlab.logs.reader import read_run
+    from aptlab.runlog import MAX_TROLLEYS, suspension_topic
 
-    runlog = read_run(path, topics=[SETPOINT, SHAFT_STATE], quality=False)
-    return run_twin(runlog, runlog.facility or load_facility(), pipeline_from_dict(config_dict))
+    config = pipeline_from_dict(config_dict)
+    strokes = [suspension_topic(i, s) for i in range(1, MAX_TROLLEYS + 1) for s in ("left", "right")]
+    runlog = read_run(path, topics=[SETPOINT, SHAFT_STATE, *strokes], quality=False)
+    facility = runlog.facility or load_facility()
+    modelled = run_twin(runlog, facility, config)
+    update = update_run_twin(runlog, modelled, facility, config) if config.stages.fusion else None
+    return modelled, update
 
 
 def model_stages(runlog: RunLog, facility: Facility, config: PipelineConfig,
-                 timings: dict[str, float] | None = None, modelled: RunLog | None = None) -> ModelOutputs:
-    """Twin (unless ``modelled`` already holds its run), then fusion and compare, as the
-    pipeline definition asks."""
+                 timings: dict[str, float] | None = None, modelled: RunLog | None = None,
+                 update=None) -> ModelOutputs:
+    """Twin (unless ``modelled`` already holds its run, and ``update`` its update),
+    then fusion and compare, as the pipeline definition asks."""
     timings = {} if timings is None else timings
     out = ModelOutputs()
     if not config.stages.twin:
@@ -317,10 +365,8 @@ def model_stages(runlog: RunLog, facility: Facility, config: PipelineConfig,
     out.modelled = modelled if modelled is not None else run_twin(runlog, facility, config)
     timings["twin"] = time.perf_counter() - t
     if config.stages.fusion:
-        from aptlab.fusion.estimator import fuse
-
         t = time.perf_counter()
-        out.fusion = fuse(runlog, out.modelled, facility)
+        out.fusion, out.twin_update = fuse_run(runlog, out.modelled, facility, config, update=update)
         out.estimated = out.fusion.estimate
         out.estimated.add(runlog.topic(SHAFT_STATE))     # damage finds the passes by it
         timings["fusion"] = time.perf_counter() - t
@@ -390,14 +436,14 @@ def replay(path: str | Path, out: str | Path, config: PipelineConfig = PipelineC
     ``full_rate`` the whole run at full rate.
     """
     path = Path(path)
-    modelled = None
-    if config.stages.twin:              # the twin runs in its own process during the ingest
+    modelled = update = None
+    if config.stages.twin:              # the twin and its update run in their own process during the ingest
         ctx = multiprocessing.get_context("forkserver")
         with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
             twin = pool.submit(_twin_job, str(path), config.to_dict())
             runlog = ingest(path)
             try:
-                modelled = twin.result()
+                modelled, update = twin.result()
             except AptlabError as exc:   # no setpoints, say: the recording shows the rest
                 log.warning("no twin in the recording: %s", exc)
     else:
@@ -417,7 +463,7 @@ def replay(path: str | Path, out: str | Path, config: PipelineConfig = PipelineC
         windows = [(lo, hi)]
     if modelled is None:
         config = replace(config, stages=replace(config.stages, twin=False))
-    models = model_stages(runlog, facility, config, modelled=modelled)
+    models = model_stages(runlog, facility, config, modelled=modelled, update=update)
     source_log, source = (models.estimated, "fused") if models.estimated is not None else (runlog, "hub")
     try:
         damage = damage_from_runlog(source_log, facility, source=source,
@@ -442,19 +488,28 @@ def evaluate_run(path: str | Path, config: PipelineConfig = PipelineConfig(), *,
                  hide_hubs: tuple[int, ...] = (), skip_s: float = 1.0) -> tuple[pd.DataFrame, dict]:
     """Fusion of a simulated run against its truth topics, per wheel and axis.
 
-    Returns the table (RMS errors of the estimate and of the baselines, normalised:
-    fz by the static wheel load, fy and fx by their RMS; 2-sigma coverage) and the
-    filter's consistency. The first ``skip_s`` seconds (the filter's start) are left out.
+    Returns the table and a summary (the filter's consistency, the twin update). The
+    table has the RMS errors, normalised (fz by the static wheel load, fy and fx by
+    their RMS), of the fused estimate and of the baselines computed alike: the twin
+    alone (the model facility), the sensors alone
+    (:func:`~aptlab.fusion.estimator.sensor_estimate`), the updated twin alone; and the
+    2-sigma coverage. The first ``skip_s`` seconds (the filter's start) are left out.
     """
-    from aptlab.fusion.estimator import fuse
+    from aptlab.fusion.estimator import sensor_estimate
     from aptlab.runlog import truth_contact_topic
 
     runlog, modelled, facility = modelled_run(path, config)
     if not any(n.startswith("/truth/") for n in runlog.topics):
         raise InputError(f"{path}: no /truth/ topics: evaluate needs a simulated run")
-    result = fuse(runlog, modelled, facility, hide_hubs=hide_hubs)
+    result, update = fuse_run(runlog, modelled, facility, config, hide_hubs)
+    sensors = sensor_estimate(runlog, result.calibration, facility, hide_hubs)
+    updated = update.modelled if update is not None and update.modelled is not None else None
     static = facility.trolley.static_load_N / 2
     rows = []
+
+    def nrmse(e: np.ndarray, scale: float) -> float:
+        return float(np.sqrt(np.mean(e**2)) / scale) if np.all(np.isfinite(e)) else float("nan")
+
     for name, est in result.estimate.topics.items():
         wheel = parse_wheel_topic(name.replace("/estimate/", "/truth/"))
         truth = runlog.topics.get(truth_contact_topic(wheel[1], wheel[2]))
@@ -462,19 +517,22 @@ def evaluate_run(path: str | Path, config: PipelineConfig = PipelineConfig(), *,
             continue
         keep = est.t_ns >= est.t_ns[0] + int(skip_s * NS_PER_S)
         t = est.t_ns[keep]
-        twin = modelled.topic(truth_contact_topic(wheel[1], wheel[2]))
         hub = runlog.topics.get(f"/trolley/{wheel[1]}/hub/{wheel[2]}")
+        sens = sensors.topic(name).fields
         for axis in ("fz_N", "fy_N", "fx_N"):
             x = np.interp(t, truth.t_ns, truth.fields[axis])
-            e = est.fields[axis][keep] - x
-            e_twin = np.interp(t, twin.t_ns, twin.fields[axis]) - x
             scale = static if axis == "fz_N" else float(np.sqrt(np.mean(x**2)))
             row = {"trolley": wheel[1], "side": wheel[2], "axis": axis, "hub": hub is not None
                    and wheel[1] not in hide_hubs, "scale_N": scale,
-                   "fused_nrmse": float(np.sqrt(np.mean(e**2)) / scale),
-                   "twin_nrmse": float(np.sqrt(np.mean(e_twin**2)) / scale),
-                   "coverage_2sigma": float(np.mean(np.abs(e) <= 2 * est.fields[f"{axis}_sigma"][keep]))}
-            if axis == "fz_N":
-                row["static_nrmse"] = float(np.sqrt(np.mean((static - x) ** 2)) / scale)
+                   "fused_nrmse": nrmse(est.fields[axis][keep] - x, scale)}
+            for label, log_ in (("twin", modelled), ("updated_twin", updated)):
+                if log_ is not None:
+                    tw = log_.topic(truth_contact_topic(wheel[1], wheel[2]))
+                    row[f"{label}_nrmse"] = nrmse(np.interp(t, tw.t_ns, tw.fields[axis]) - x, scale)
+            row["sensors_nrmse"] = nrmse(sens[axis][keep] - x, scale) if axis in sens else float("nan")
+            row["coverage_2sigma"] = float(np.mean(np.abs(est.fields[axis][keep] - x)
+                                                   <= 2 * est.fields[f"{axis}_sigma"][keep]))
             rows.append(row)
-    return pd.DataFrame(rows), result.consistency.to_dict()
+    summary = {"consistency": result.consistency.to_dict(),
+               "twin_update": update.to_dict() if update is not None else None}
+    return pd.DataFrame(rows), summary

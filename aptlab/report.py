@@ -125,9 +125,40 @@ def health_tables(store: Store, tonight: set[str]) -> tuple[pd.DataFrame, pd.Dat
     return findings, residuals
 
 
+FACTOR_TOLERANCE = 0.15
+"""A fitted damper, spring or tyre factor further than this from 1 is flagged [-]."""
+
+
+def fitted_factors(store: Store, tonight: set[str]) -> pd.DataFrame:
+    """Per trolley, the median of tonight's fitted factors (the twin updated to the
+    strokes, :mod:`aptlab.twin.updating`) and of earlier nights', flagged where tonight's
+    is further than :data:`FACTOR_TOLERANCE` from the model's."""
+    fits = store.read_table("twin_update")
+    cols = ["trolley", "factor", "tonight", "earlier_median", "flag"]
+    if not len(fits):
+        return pd.DataFrame(columns=cols)
+    rows = []
+    names = {"damper_scale": "damper rate", "spring_scale": "spring rate", "tyre_stiffness_scale": "tyre stiffness"}
+    for (trolley,), group in fits.groupby(["trolley"]):
+        now, before = group[group.content_sha256.isin(tonight)], group[~group.content_sha256.isin(tonight)]
+        for col, label in names.items():
+            if col not in group or not len(now):
+                continue
+            value = float(now[col].median())
+            rows.append({"trolley": int(trolley), "factor": label, "tonight": value,
+                         "earlier_median": float(before[col].median()) if len(before) else float("nan"),
+                         "flag": "CHECK" if abs(value - 1.0) > FACTOR_TOLERANCE else ""})
+    return pd.DataFrame(rows, columns=cols)
+
+
 def _health(store: Store, tonight: set[str]) -> str:
     findings, residuals = health_tables(store, tonight)
+    factors = fitted_factors(store, tonight)
     parts = ["<h2>Sensor and model health</h2>"]
+    if len(factors):
+        parts.append("<h3>Suspension and tyres, fitted to the strokes</h3><p>Factors on the model's "
+                     f"rates (1 = as modelled); CHECK: more than {FACTOR_TOLERANCE:.0%} off.</p>"
+                     + factors.to_html(index=False, float_format=lambda x: f"{x:.3f}"))
     if len(findings):
         parts.append("<h3>Sensor findings tonight</h3>" + findings.to_html(index=False, float_format=lambda x: f"{x:.4g}"))
     else:

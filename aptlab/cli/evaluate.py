@@ -2,8 +2,10 @@
 
 For a simulated run (it carries ``/truth/...`` topics): the fused contact forces'
 RMS error as a share of the static wheel load (fz) or of the signal's RMS (fy, fx),
-next to the baselines (the twin alone, the static load), the 2-sigma coverage, and
-the filter's NIS against its chi-square band. ``--hide-hubs 1,3`` withholds those
+next to the baselines computed alike (the twin alone; the sensors alone: hub
+transducers where fitted, else the stroke and tie-rod relations; the twin updated to
+the run's strokes), the 2-sigma coverage, the fitted damper, spring and tyre factors
+per trolley, and the filter's NIS against its chi-square band. ``--hide-hubs 1,3`` withholds those
 trolleys' hub transducers from the filter.
 """
 
@@ -33,13 +35,20 @@ def run(args: argparse.Namespace) -> int:
         hide = tuple(int(x) for x in args.hide_hubs.split(",") if x.strip())
     except ValueError:
         raise InputError(f"--hide-hubs {args.hide_hubs!r}: expected trolley numbers like 1,3") from None
-    table, consistency = evaluate_run(args.path, load_pipeline(args.pipeline), hide_hubs=hide)
+    table, summary = evaluate_run(args.path, load_pipeline(args.pipeline), hide_hubs=hide)
+    consistency, update = summary["consistency"], summary["twin_update"]
     if args.json:
-        json.dump({"run": str(args.path), "wheels": table.to_dict(orient="records"),
-                   "consistency": consistency}, sys.stdout, indent=1, default=float)
+        json.dump({"run": str(args.path), "wheels": table.to_dict(orient="records"), **summary},
+                  sys.stdout, indent=1, default=float)
         sys.stdout.write("\n")
         return 0
     print(table.to_string(index=False, float_format=lambda x: f"{x:.3g}"))
+    if update and update["trolleys"]:
+        print(f"\ntwin updated to the strokes ({update['simulations']} twin runs of {update['window_s']:.0f} s):")
+        for f in update["trolleys"]:
+            print(f"  trolley {f['trolley']}: damper x{f['damper_scale']:.3f}, spring x{f['spring_scale']:.3f}, "
+                  f"tyre x{f['tyre_stiffness_scale']:.3f}; stroke residual "
+                  f"{f['stroke_rms_before_m'] * 1e3:.3f} -> {f['stroke_rms_after_m'] * 1e3:.3f} mm")
     band = consistency["nis_band"]
     verdict = "within" if consistency["nis_ok"] else "OUTSIDE"
     print(f"\nNIS {consistency['nis_mean']:.3f} per measurement, {verdict} its 95% band "

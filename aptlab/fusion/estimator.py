@@ -41,8 +41,8 @@ from scipy import signal
 
 from aptlab.errors import InputError
 from aptlab.facility import Facility
-from aptlab.align import align_by_angle
-from aptlab.noise import noise_variance
+from aptlab.align import align_by_angle, on_time_base
+from aptlab.noise import correlation_time_s, noise_variance
 from aptlab.fusion.consistency import Consistency, check_innovations
 from aptlab.fusion.kalman import LinearModel, kalman_filter, rts_smoother
 from aptlab.runlog import (SHAFT_STATE, SIDES, RunLog, Topic, estimate_topic, hub_topic,
@@ -54,20 +54,8 @@ SLOW_CUTOFF_HZ = 1.0
 
 DAMPER_WEAR = 0.5
 """Share of its damping rate a damper may have lost between services [-]: the stroke
-relation fitted on the twin is trusted only to that (dampers wear; springs do not)."""
-
-
-def _on(t_ns: np.ndarray, top: Topic | None, field_: str) -> np.ndarray | None:
-    """A measured field on the time base ``t_ns``; NaN where the sensor has a gap."""
-    if top is None or field_ not in top.fields or len(top) < 2:
-        return None
-    x = np.interp(t_ns, top.t_ns, top.fields[field_])
-    period = np.median(np.diff(top.t_ns))
-    idx = np.clip(np.searchsorted(top.t_ns, t_ns), 1, len(top) - 1)
-    gap = (top.t_ns[idx] - top.t_ns[idx - 1]) > 2.5 * period
-    outside = (t_ns < top.t_ns[0]) | (t_ns > top.t_ns[-1])
-    x[gap | outside] = np.nan
-    return x
+relation fitted on a twin that was not updated to the run is trusted only to that
+(dampers wear; springs do not)."""
 
 
 # --- calibration -------------------------------------------------------------------------
@@ -78,9 +66,9 @@ class Calibration:
 
     outboard_mass_kg: dict[str, float]          # "i/side" -> m_out (hub fz + m_out (g + az) = fz)
     centripetal_kgm: dict[str, float]           # "i/side" -> contact fy - hub fy per Omega^2
-    tie_rod: dict[int, tuple[float, float, float]]       # i -> (a_L, a_R, residual std [N])
-    tie_rod_displacement: dict[int, tuple[float, float]]  # i -> (k_d [N/m], residual std [N])
-    stroke: dict[str, tuple[float, float, float]]   # "i/side" -> (c1 [N/m], c2 [N s/m], residual std [N])
+    tie_rod: dict[int, tuple[float, float, float, float]]   # i -> (a_L, a_R, offset [N], residual std [N])
+    tie_rod_displacement: dict[int, tuple[float, float, float]]  # i -> (k_d [N/m], offset [N], residual std [N])
+    stroke: dict[str, tuple[float, float, float, float]]   # "i/side" -> (c1 [N/m], c2 [N s/m], c0 [N], residual std [N])
     shaft_inertia_kgm2: float
     lever_m: dict[str, float]                    # "i/side" -> lever arm of fx about the shaft
     shaft_residual_Nm: float
@@ -124,18 +112,18 @@ def calibrate(modelled: RunLog, facility: Facility) -> Calibration:
             if s is not None and np.std(s.fields["stroke_m"]) > 1e-6:
                 x = s.fields["stroke_m"]
                 coef, res = _lstsq(np.column_stack([x, np.gradient(x, dt), np.ones_like(x)]), c["fz_N"])
-                stroke[key] = (float(coef[0]), float(coef[1]), res)
+                stroke[key] = (float(coef[0]), float(coef[1]), float(coef[2]), res)
             lever[key] = g.inner_path_radius_m if side == "left" else g.outer_path_radius_m
             fx_moment += lever[key] * c["fx_N"]
             fy[side] = c["fy_N"]
         tr = modelled.topics.get(tie_rod_topic(i))
         if tr is not None:
             coef, res = _lstsq(np.column_stack([fy["left"], fy["right"], np.ones_like(omega)]), tr.fields["force_N"])
-            tie[i] = (float(coef[0]), float(coef[1]), res)
+            tie[i] = (float(coef[0]), float(coef[1]), float(coef[2]), res)
             d = tr.fields["displacement_m"]
             if np.std(d) > 1e-5:
                 coef, res = _lstsq(np.column_stack([d, np.ones_like(d)]), fy["left"] + fy["right"])
-                tie_d[i] = (float(coef[0]), res)
+                tie_d[i] = (float(coef[0]), float(coef[1]), res)
     J = facility.drive.shaft_inertia_kgm2
     coef, res = _lstsq(np.column_stack([-fx_moment, np.ones_like(omega)]),
                        shaft.fields["torque_Nm"] - J * omega_dot)
@@ -164,20 +152,6 @@ class DiscrepancyModel:
         return asdict(self)
 
 
-def _correlation_time(x: np.ndarray, dt: float, max_samples: int = 1 << 17) -> float:
-    """1/e time of the autocorrelation of x [s] (FFT autocorrelation of its first
-    ``max_samples``: two minutes at 1 kHz hold every time scale the filter models)."""
-    x = x[:max_samples] - x[:max_samples].mean()
-    n = len(x)
-    f = np.fft.rfft(x, 2 * n)
-    ac = np.fft.irfft(f * np.conj(f))[:n]
-    if ac[0] <= 0:
-        return dt
-    ac /= ac[0]
-    below = np.flatnonzero(ac < np.exp(-1.0))
-    return float(max(1, below[0] if below.size else n) * dt)
-
-
 def fit_gauss_markov(r: np.ndarray, noise_var: float, dt: float) -> tuple[GaussMarkov, GaussMarkov]:
     """Slow and fast Gauss-Markov parts of a residual series (twin error plus noise).
 
@@ -191,8 +165,8 @@ def fit_gauss_markov(r: np.ndarray, noise_var: float, dt: float) -> tuple[GaussM
     lo = signal.filtfilt(b, a, r - r.mean()) + r.mean()
     hi = r - lo
     hi_var = max(float(np.var(hi)) - noise_var, 0.05 * float(np.var(hi)))
-    return (GaussMarkov(max(float(np.sqrt(np.mean(lo**2))), 1.0), _correlation_time(lo, dt)),
-            GaussMarkov(max(float(np.sqrt(hi_var)), 1.0), max(_correlation_time(hi, dt), 2 * dt)))
+    return (GaussMarkov(max(float(np.sqrt(np.mean(lo**2))), 1.0), correlation_time_s(lo, dt)),
+            GaussMarkov(max(float(np.sqrt(hi_var)), 1.0), max(correlation_time_s(hi, dt), 2 * dt)))
 
 
 def discrepancy_model(residuals: dict[str, tuple[np.ndarray, float, str]], keys: list[str],
@@ -241,7 +215,8 @@ class FusionResult:
 
 
 def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
-         hide_hubs: tuple[int, ...] = (), smooth: bool = True) -> FusionResult:
+         hide_hubs: tuple[int, ...] = (), smooth: bool = True,
+         suspension_uncertainty: dict[int, tuple[float, float]] | None = None) -> FusionResult:
     """Estimate every wheel's contact forces with their standard deviations.
 
     ``modelled`` is the twin's run of the same scenario (its topics as the DAQ's, plus
@@ -256,7 +231,7 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
     t, tw = align_by_angle(measured, modelled, needed)
     dt = float(np.median(np.diff(t))) * 1e-9
     shaft_m = measured.topic(SHAFT_STATE)
-    omega_m = _on(t, shaft_m, "speed_radps")
+    omega_m = on_time_base(t, shaft_m, "speed_radps")
     omega_t = tw[SHAFT_STATE]["speed_radps"]
 
     wheels = [(i, s) for i in range(1, n + 1) for s in SIDES]
@@ -287,12 +262,12 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
         if hub is None or i in hide_hubs or hub_topic(i, s) not in tw or key not in cal.outboard_mass_kg:
             continue
         hub_tw = tw[hub_topic(i, s)]
-        az = _on(t, hub, "az_mps2")
+        az = on_time_base(t, hub, "az_mps2")
         corr = {"fz_N": cal.outboard_mass_kg[key] * (az - hub_tw["az_mps2"]),
                 "fy_N": cal.centripetal_kgm[key] * (omega_m**2 - omega_t**2),
                 "fx_N": 0.0}
         for a in AXES:
-            meas = _on(t, hub, a)
+            meas = on_time_base(t, hub, a)
             z = meas - hub_tw[a] + corr[a]
             nv = noise_variance(meas) + (cal.outboard_mass_kg[key]**2 * noise_variance(az) if a == "fz_N" else 0.0)
             rows.append(row(both(i, s, a)))
@@ -306,16 +281,16 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
         if tr is None or tie_rod_topic(i) not in tw:
             continue
         if i in cal.tie_rod:
-            aL, aR, res = cal.tie_rod[i]
-            f = _on(t, tr, "force_N")
+            aL, aR, _, res = cal.tie_rod[i]
+            f = on_time_base(t, tr, "force_N")
             w = {**both(i, "left", "fy_N", aL), **both(i, "right", "fy_N", aR), f"{i}/tie_rod_bias": 1.0}
             rows.append(row(w))
             zs.append(f - tw[tie_rod_topic(i)]["force_N"])
             rvar.append(max(noise_variance(f) + res**2, 1.0))
             labels.append(f"tie rod {i} force")
         if i in cal.tie_rod_displacement:
-            k_d, res = cal.tie_rod_displacement[i]
-            d = _on(t, tr, "displacement_m")
+            k_d, _, res = cal.tie_rod_displacement[i]
+            d = on_time_base(t, tr, "displacement_m")
             rows.append(row({**both(i, "left", "fy_N"), **both(i, "right", "fy_N")}))
             zs.append(k_d * (d - tw[tie_rod_topic(i)]["displacement_m"]))
             rvar.append(max(k_d**2 * noise_variance(d) + res**2, 1.0))
@@ -328,22 +303,24 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
         st = measured.topics.get(suspension_topic(i, s))
         if st is None or key not in cal.stroke or suspension_topic(i, s) not in tw:
             continue
-        c1, c2, res = cal.stroke[key]
-        x = _on(t, st, "stroke_m")
+        c1, c2, _, res = cal.stroke[key]
+        x = on_time_base(t, st, "stroke_m")
         xt = tw[suspension_topic(i, s)]["stroke_m"]
         dx = x - xt
         rate = np.gradient(np.nan_to_num(dx), dt)
         rows.append(row(both(i, s, "fz_N")))
         zs.append(c1 * dx + c2 * rate)
-        nv = noise_variance(x)                       # the rate of white noise: variance 2 nv / dt^2
-        # the relation holds for the twin's damper; a damper that has worn by a share
-        # DAMPER_WEAR of its rate adds up to DAMPER_WEAR * c2 * stroke rate of error
-        wear_var = (DAMPER_WEAR * c2) ** 2 * float(np.nanmean(np.gradient(np.nan_to_num(x), dt) ** 2))
-        rvar.append(max(c1**2 * nv + c2**2 * 2 * nv / dt**2 + res**2 + wear_var, 1.0))
+        nv = noise_variance(x)                       # its central-difference rate: variance nv / (2 dt^2)
+        # the relation holds for the twin's spring and damper; rates that differ from
+        # them by shares (u_k, u_c) add u_k c1 (stroke - mean) + u_c c2 (stroke rate)
+        u_k, u_c = (suspension_uncertainty or {}).get(i, (0.0, DAMPER_WEAR))
+        rate_var = (u_k * c1) ** 2 * float(np.nanvar(x)) \
+            + (u_c * c2) ** 2 * float(np.nanmean(np.gradient(np.nan_to_num(x), dt) ** 2))
+        rvar.append(max(c1**2 * nv + c2**2 * nv / (2 * dt**2) + res**2 + rate_var, 1.0))
         labels.append(f"stroke {key}")
         residuals.setdefault(f"{key}/fz_N", (zs[-1], rvar[-1], "stroke"))
 
-    torque = _on(t, shaft_m, "torque_Nm")
+    torque = on_time_base(t, shaft_m, "torque_Nm")
     if torque is not None:
         J = cal.shaft_inertia_kgm2
         om_dot_m = np.gradient(np.nan_to_num(omega_m), dt)
@@ -410,3 +387,52 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
             fields[f"{a}_sigma"] = np.sqrt(np.maximum(var[:, k], 0.0))
         est.add(Topic(estimate_topic(i, s), t.copy(), fields))
     return FusionResult(est, cal, disc, check_innovations(res), labels, states, rscale)
+
+
+def sensor_estimate(measured: RunLog, cal: Calibration, facility: Facility,
+                    hide_hubs: tuple[int, ...] = ()) -> RunLog:
+    """The sensors-alone baseline: each wheel's contact forces from its own sensors
+    through the twin-fitted relations, without the twin's dynamics or the filter.
+
+    A wheel with a hub transducer takes it, corrected to the contact patch (fz by the
+    outboard mass times the vertical acceleration, fy by the centripetal term); other
+    wheels take fz from the stroke relation ``c1 s + c2 ds/dt + c0`` and fy from the
+    trolley's two tie-rod relations solved for the pair (force: ``a_L fy_L + a_R fy_R``;
+    displacement: ``fy_L + fy_R``). fx without a hub is not observable per wheel: NaN.
+    Fields are absent where the sensors to form them are; ``hide_hubs`` as for :func:`fuse`.
+    """
+    shaft = measured.topic(SHAFT_STATE)
+    t = shaft.t_ns
+    dt = float(np.median(np.diff(t))) * 1e-9
+    omega = on_time_base(t, shaft, "speed_radps")
+    out = RunLog(facility=facility, metadata=dict(measured.metadata), source=f"sensors of {measured.source}")
+    for i in range(1, facility.geometry.n_trolleys + 1):
+        fy_pair = None
+        tr = measured.topics.get(tie_rod_topic(i))
+        if tr is not None and i in cal.tie_rod and i in cal.tie_rod_displacement:
+            aL, aR, b, _ = cal.tie_rod[i]
+            k_d, b_d, _ = cal.tie_rod_displacement[i]
+            f = on_time_base(t, tr, "force_N") - b
+            total = k_d * on_time_base(t, tr, "displacement_m") + b_d
+            if abs(aL - aR) > 1e-6:                     # [aL aR; 1 1] [fyL fyR] = [f, total]
+                fy_pair = ((f - aR * total) / (aL - aR), (aL * total - f) / (aL - aR))
+        for k_side, side in enumerate(SIDES):
+            key = f"{i}/{side}"
+            fields: dict[str, np.ndarray] = {}
+            hub = measured.topics.get(hub_topic(i, side))
+            if hub is not None and i not in hide_hubs and key in cal.outboard_mass_kg:
+                fields["fz_N"] = on_time_base(t, hub, "fz_N") + cal.outboard_mass_kg[key] * (
+                    on_time_base(t, hub, "az_mps2") + 9.80665)
+                fields["fy_N"] = on_time_base(t, hub, "fy_N") + cal.centripetal_kgm[key] * omega**2
+                fields["fx_N"] = on_time_base(t, hub, "fx_N")
+            else:
+                st = measured.topics.get(suspension_topic(i, side))
+                if st is not None and key in cal.stroke:
+                    c1, c2, c0, _ = cal.stroke[key]
+                    x = on_time_base(t, st, "stroke_m")
+                    fields["fz_N"] = c1 * x + c2 * np.gradient(x, dt) + c0
+                if fy_pair is not None:
+                    fields["fy_N"] = fy_pair[k_side]
+                fields["fx_N"] = np.full(len(t), np.nan)
+            out.add(Topic(estimate_topic(i, side), t.copy(), fields))
+    return out

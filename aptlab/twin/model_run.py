@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -22,7 +22,7 @@ from aptlab import road
 from aptlab import runlog as rl
 from aptlab.errors import ConfigError, InputError
 from aptlab.facility import Facility
-from aptlab.twin.sim import Schedule, Twin, TwinOptions
+from aptlab.twin.sim import Schedule, TrolleyVariation, Twin, TwinOptions
 from aptlab.twin.steady import DEFAULT_SETTLE_S, steady_run
 
 SCENARIO_ATTACHMENT = "scenario.toml"
@@ -86,21 +86,29 @@ def profiles_of(runlog: rl.RunLog, facility: Facility,
 
 
 def twin_of_run(runlog: rl.RunLog, facility: Facility, profiles: Mapping[str, road.Profile], *,
-                dt_s: float = 1e-3, cache_dir: str | Path | None = None) -> rl.RunLog:
-    """The model's run log of the logged run ``runlog`` (same start time and length)."""
+                dt_s: float = 1e-3, cache_dir: str | Path | None = None,
+                variations: Sequence[TrolleyVariation] = (),
+                duration_s: float | None = None) -> rl.RunLog:
+    """The model's run log of the logged run ``runlog`` (same start time and length).
+
+    ``variations`` change chosen trolleys of the model (an updated twin,
+    :mod:`aptlab.twin.updating`); ``duration_s`` simulates only the run's first seconds.
+    """
     span = runlog.span_ns
     if span is None:
         raise InputError(f"{runlog.source}: the run holds no samples")
     duration = (span[1] - span[0]) * 1e-9 + dt_s
+    if duration_s is not None:
+        duration = min(duration, float(duration_s))
     schedule = schedule_of(runlog)
     options = TwinOptions(dt_s=dt_s, start_at_speed=schedule.speed_mps[0] > 0.0, start_time_ns=int(span[0]))
     steady = len(set(schedule.speed_mps)) == 1 and len(set(schedule.sideslip_rad)) == 1
     t_rev = 2.0 * math.pi * facility.geometry.track_radius_m / max(schedule.speed_mps[0], 1e-9)
     if steady and schedule.speed_mps[0] > 0.0 and duration > DEFAULT_SETTLE_S + t_rev:
         log = steady_run(facility, profiles, schedule.speed_mps[0], schedule.sideslip_rad[0], duration,
-                         options=options, cache_dir=cache_dir)
+                         options=options, cache_dir=cache_dir, variations=variations)
     else:
-        with Twin(facility, dict(profiles), options) as twin:
+        with Twin(facility, dict(profiles), options, variations) as twin:
             log = twin.run(duration, schedule)
     log.facility = facility
     log.metadata = dict(runlog.metadata)
