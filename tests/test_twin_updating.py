@@ -2,7 +2,6 @@
 and tyre factors against a simulated rig whose factors are known."""
 
 import numpy as np
-import pytest
 
 from aptlab.pipeline import PipelineConfig, run_twin, update_run_twin
 from aptlab.twin.scenario import scenario_from_dict, simulate_scenario
