@@ -48,6 +48,8 @@ def on_time_base(t_ns: np.ndarray, top: Topic | None, field_: str) -> np.ndarray
     topic or field is missing or holds under two samples."""
     if top is None or field_ not in top.fields or len(top) < 2:
         return None
+    if top.t_ns is t_ns or (len(top) == len(t_ns) and np.array_equal(top.t_ns, t_ns)):
+        return np.array(top.fields[field_], dtype=float)      # the same clock: no gap, no interpolation
     x = np.interp(t_ns, top.t_ns, top.fields[field_])
     period = np.median(np.diff(top.t_ns))
     idx = np.clip(np.searchsorted(top.t_ns, t_ns), 1, len(top) - 1)

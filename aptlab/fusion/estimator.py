@@ -77,7 +77,16 @@ class Calibration:
         return asdict(self)
 
 
-def _lstsq(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
+FIT_SAMPLES = 1 << 18
+"""At most this many samples, evenly strided over the run, enter each calibration fit
+(the relations are pointwise: a quarter million samples fix them as well as millions)."""
+
+
+def _lstsq(columns: list[np.ndarray], y: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares coefficients of ``y`` on the columns, and the residual's std."""
+    stride = max(1, len(y) // FIT_SAMPLES)
+    X = np.column_stack([np.broadcast_to(c, y.shape)[::stride] for c in columns])
+    y = y[::stride]
     ok = np.all(np.isfinite(X), axis=1) & np.isfinite(y)
     coef, *_ = np.linalg.lstsq(X[ok], y[ok], rcond=None)
     resid = y[ok] - X[ok] @ coef
@@ -104,28 +113,28 @@ def calibrate(modelled: RunLog, facility: Facility) -> Calibration:
             c = modelled.topic(truth_contact_topic(i, side)).fields
             h = modelled.topics.get(hub_topic(i, side))
             if h is not None:
-                coef, _ = _lstsq(np.column_stack([h.fields["az_mps2"] + 9.80665]), c["fz_N"] - h.fields["fz_N"])
+                coef, _ = _lstsq([h.fields["az_mps2"] + 9.80665], c["fz_N"] - h.fields["fz_N"])
                 m_out[key] = float(coef[0])
-                coef, _ = _lstsq(np.column_stack([omega**2, np.ones_like(omega)]), c["fy_N"] - h.fields["fy_N"])
+                coef, _ = _lstsq([omega**2, 1.0], c["fy_N"] - h.fields["fy_N"])
                 cent[key] = float(coef[0])
             s = modelled.topics.get(suspension_topic(i, side))
             if s is not None and np.std(s.fields["stroke_m"]) > 1e-6:
                 x = s.fields["stroke_m"]
-                coef, res = _lstsq(np.column_stack([x, np.gradient(x, dt), np.ones_like(x)]), c["fz_N"])
+                coef, res = _lstsq([x, np.gradient(x, dt), 1.0], c["fz_N"])
                 stroke[key] = (float(coef[0]), float(coef[1]), float(coef[2]), res)
             lever[key] = g.inner_path_radius_m if side == "left" else g.outer_path_radius_m
             fx_moment += lever[key] * c["fx_N"]
             fy[side] = c["fy_N"]
         tr = modelled.topics.get(tie_rod_topic(i))
         if tr is not None:
-            coef, res = _lstsq(np.column_stack([fy["left"], fy["right"], np.ones_like(omega)]), tr.fields["force_N"])
+            coef, res = _lstsq([fy["left"], fy["right"], 1.0], tr.fields["force_N"])
             tie[i] = (float(coef[0]), float(coef[1]), float(coef[2]), res)
             d = tr.fields["displacement_m"]
             if np.std(d) > 1e-5:
-                coef, res = _lstsq(np.column_stack([d, np.ones_like(d)]), fy["left"] + fy["right"])
+                coef, res = _lstsq([d, 1.0], fy["left"] + fy["right"])
                 tie_d[i] = (float(coef[0]), float(coef[1]), res)
     J = facility.drive.shaft_inertia_kgm2
-    coef, res = _lstsq(np.column_stack([-fx_moment, np.ones_like(omega)]),
+    coef, res = _lstsq([-fx_moment, 1.0],
                        shaft.fields["torque_Nm"] - J * omega_dot)
     return Calibration(m_out, cent, tie, tie_d, stroke, J, lever, res)
 
@@ -152,15 +161,20 @@ class DiscrepancyModel:
         return asdict(self)
 
 
+STATISTICS_SAMPLES = 1 << 20
+"""The discrepancy statistics come from the first this many samples (17 min at 1 kHz:
+hundreds of revolutions and every correlation time the filter models)."""
+
+
 def fit_gauss_markov(r: np.ndarray, noise_var: float, dt: float) -> tuple[GaussMarkov, GaussMarkov]:
     """Slow and fast Gauss-Markov parts of a residual series (twin error plus noise).
 
     The slow part is the residual low-passed at :data:`SLOW_CUTOFF_HZ`; the fast part is
     what remains less the sensor noise ``noise_var`` [unit^2]. Standard deviations are
     RMS values (a mean offset of the twin counts as error), correlation times the 1/e
-    times of the autocorrelations.
+    times of the autocorrelations; all over the first :data:`STATISTICS_SAMPLES`.
     """
-    r = r[np.isfinite(r)]
+    r = r[np.isfinite(r)][:STATISTICS_SAMPLES]
     b, a = signal.butter(2, SLOW_CUTOFF_HZ * 2 * dt)
     lo = signal.filtfilt(b, a, r - r.mean()) + r.mean()
     hi = r - lo

@@ -103,8 +103,10 @@ def steady_state(model: LinearModel) -> SteadyState:
     return SteadyState(P_prior, 0.5 * (P_post + P_post.T), K, S)
 
 
-def lti_scan(A: np.ndarray, u: np.ndarray, x_init: np.ndarray, block: int | None = None) -> np.ndarray:
-    r"""All states of :math:`x_k = A x_{k-1} + u_k` (k = 0..N-1) from :math:`x_{-1}` = ``x_init``.
+def lti_scan(A: np.ndarray, u: np.ndarray, x_init: np.ndarray, block: int | None = None,
+             B: np.ndarray | None = None) -> np.ndarray:
+    r"""All states of :math:`x_k = A x_{k-1} + B u_k` (k = 0..N-1) from :math:`x_{-1}` = ``x_init``
+    (``B`` None: the identity). ``u`` is (N, m), B (n, m).
 
     Modal form when A is well diagonalisable (:math:`A = V \Lambda V^{-1}`): n first-order
     recursions :math:`w_k = \lambda w_{k-1} + g_k`, each one ``scipy.signal.lfilter``
@@ -112,37 +114,44 @@ def lti_scan(A: np.ndarray, u: np.ndarray, x_init: np.ndarray, block: int | None
     into blocks of length L; within every block the response from rest is built for
     all blocks at once (L vectorized steps), the block start states are chained (N/L
     steps), and each block adds :math:`A^{j+1} x_{start}`. Both are the same
-    recursion, reordered.
+    recursion, reordered. The modal form projects u straight into the modes (through
+    :math:`V^{-1} B`), so a B with fewer columns than A's order saves work.
     """
-    N, n = u.shape
+    N, n = u.shape[0], A.shape[0]
     if N == 0:
         return np.empty((0, n))
+    B = np.eye(n) if B is None else B
     if block is None:
         lam, V = np.linalg.eig(A)
         if np.linalg.cond(V) < 1e6:
-            return _modal_scan(lam, V, u, x_init)
-    return _blocked_scan(A, u, x_init, block or max(16, int(np.sqrt(N))))
+            return _modal_scan(lam, V, B, u, x_init)
+    return _blocked_scan(A, u @ B.T, x_init, block or max(16, int(np.sqrt(N))))
 
 
-def _modal_scan(lam: np.ndarray, V: np.ndarray, u: np.ndarray, x_init: np.ndarray) -> np.ndarray:
+def _modal_scan(lam: np.ndarray, V: np.ndarray, B: np.ndarray, u: np.ndarray,
+                x_init: np.ndarray) -> np.ndarray:
     """The modal recursion. A is real, so its complex modes come in conjugate pairs
     (LAPACK returns them exactly so) and each pair is run once: x = sum over real
-    modes + 2 Re(sum over modes with positive imaginary part)."""
+    modes + 2 Re(sum over modes with positive imaginary part). Modes are rows of
+    (modes, N) arrays, so each ``lfilter`` runs over contiguous memory."""
     Vinv = np.linalg.inv(V)
     keep = np.flatnonzero(lam.imag >= 0)
     weight = np.where(lam[keep].imag > 0, 2.0, 1.0)
     T_in = Vinv[keep]
-    g = (u @ T_in.real.T) + 1j * (u @ T_in.imag.T)  # modal inputs (N, modes), real matmuls
+    TB = T_in @ B
+    uT = np.ascontiguousarray(u.T)
+    g_re = TB.real @ uT                           # modal inputs (modes, N), real matmuls
+    g_im = TB.imag @ uT
     w0 = T_in @ x_init
-    w = np.empty_like(g)
     for c, (li, w0i) in enumerate(zip(lam[keep], w0)):
         if li.imag == 0.0:
-            w[:, c] = scipy.signal.lfilter([1.0], [1.0, -li.real], g[:, c].real,
-                                           zi=[li.real * w0i.real])[0]
+            g_re[c] = scipy.signal.lfilter([1.0], [1.0, -li.real], g_re[c], zi=[li.real * w0i.real])[0]
+            g_im[c] = 0.0
         else:
-            w[:, c] = scipy.signal.lfilter([1.0], [1.0, -li], g[:, c], zi=[li * w0i])[0]
+            w = scipy.signal.lfilter([1.0], [1.0, -li], g_re[c] + 1j * g_im[c], zi=[li * w0i])[0]
+            g_re[c], g_im[c] = w.real, w.imag
     T_out = V[:, keep] * weight
-    return w.real @ T_out.real.T - w.imag @ T_out.imag.T
+    return (T_out.real @ g_re - T_out.imag @ g_im).T
 
 
 def _blocked_scan(A: np.ndarray, u: np.ndarray, x_init: np.ndarray, L: int) -> np.ndarray:
@@ -326,8 +335,7 @@ def _steady_run(model, ss, S_inv, z, start, stop, x, x_prior, x_post, innovation
     # x_post[k] = IKH x_prior[k] + K z[k];  x_prior[k+1] = F x_post[k]
     # => x_prior[k+1] = (F IKH) x_prior[k] + F K z[k]
     A = F @ IKH
-    u = zs @ (F @ K).T
-    priors_next = lti_scan(A, u, x)                       # x_prior[start+1 .. stop]
+    priors_next = lti_scan(A, zs, x, B=F @ K)             # x_prior[start+1 .. stop]
     priors = np.vstack([x[None, :], priors_next[:-1]])
     x_prior[start:stop] = priors
     post = priors @ IKH.T + zs @ K.T
@@ -413,8 +421,7 @@ def _smooth_steady(result, seg, G, Ps_ss, scale, rtol, x_next, P_next, xs, var):
         return x_next, P_next
     # x_s[k] = G x_s[k+1] + (I - G F) x_post[k], run backwards from x_s[last + 1]
     IGF = np.eye(len(x_next)) - G @ F
-    u = post[last - start::-1] @ IGF.T
-    xs[start:last + 1] = lti_scan(G, u, x_next)[::-1]
+    xs[start:last + 1] = lti_scan(G, post[last - start::-1], x_next, B=IGF)[::-1]
     # P_s[k] = Ps_ss + G^j D G^jT (j = last + 1 - k), D = P_s[last + 1] - Ps_ss
     var_ss = np.einsum("ij,jk,ik->i", C, Ps_ss, C)
     var[start:last + 1] = var_ss + _decaying_variance(G, P_next - Ps_ss, C, last + 1 - start,
