@@ -350,6 +350,8 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
     if not rows:
         raise InputError("fusion found no measurement to use")
     disc = discrepancy_model(residuals, [f"{i}/{s}/{a}" for i, s in wheels for a in AXES], dt)
+    del residuals                                    # from here on only z and the contact forces
+    tw = {name: tw[name] for name in (truth_contact_topic(i, s) for i, s in wheels)}
 
     F = np.eye(nx)
     Q = np.zeros((nx, nx))
@@ -366,6 +368,7 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
             Q[k, k] = (100.0**2) * dt / 3600.0         # loss torque: ~100 N m an hour
     H = np.array(rows)
     z = np.column_stack(zs)
+    del zs
     R = np.diag(rvar)
     model = LinearModel(F, H, Q, R)
     # outputs: the total discrepancy of each wheel and axis
@@ -384,6 +387,7 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
     widen = np.where(np.isfinite(ratio) & (ratio > 1.5), ratio, 1.0)
     if np.any(widen > 1.0):
         model = LinearModel(F, H, Q, R * np.sqrt(widen[:, None] * widen[None, :]))
+        del res                                      # an hour's filter result holds GBs
         res = kalman_filter(model, z, C=C)
     rscale = dict(zip(labels, widen.tolist()))
     if smooth:

@@ -193,14 +193,15 @@ class _Segment:
 class FilterResult:
     """The forward pass: priors, posteriors, innovations and their consistency.
 
-    Shapes: ``x_prior``, ``x_post`` (N, n); ``innovation`` (N, m), NaN where a value was
-    missing; ``nis`` (N,) normalised innovation squared, ``nis_dof`` (N,) the number of
-    measurements used at each step; ``var_post`` (N, p) variances of ``C x``.
+    Shapes: ``x_post`` (N, n); ``innovation`` (N, m), NaN where a value was missing;
+    ``nis`` (N,) normalised innovation squared, ``nis_dof`` (N,) the number of
+    measurements used at each step; ``var_post`` (N, p) variances of ``C x``. The priors
+    are not kept (an hour of them is GBs): ``x_prior[k+1] = F x_post[k]``, ``x_prior[0] = x0``.
     """
 
     model: LinearModel
     C: np.ndarray
-    x_prior: np.ndarray
+    x0: np.ndarray
     x_post: np.ndarray
     var_post: np.ndarray
     innovation: np.ndarray
@@ -209,6 +210,11 @@ class FilterResult:
     steady: SteadyState
     segments: list[_Segment] = field(repr=False)
     P_end: np.ndarray = field(repr=False)   # prior covariance for the step after the last
+
+    @property
+    def x_prior(self) -> np.ndarray:
+        """Prior means (N, n), rebuilt from the posteriors."""
+        return np.vstack([self.x0[None, :], self.x_post[:-1] @ self.model.F.T])
 
     @property
     def y_post(self) -> np.ndarray:
@@ -243,8 +249,8 @@ def kalman_filter(model: LinearModel, z: np.ndarray, x0: np.ndarray | None = Non
     ss = model.steady_state()
     x = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).copy()
     P = ss.P_prior.copy() if P0 is None else np.asarray(P0, dtype=float).copy()
+    x_start = x.copy()
 
-    x_prior = np.empty((N, n))
     x_post = np.empty((N, n))
     var_post = np.empty((N, C.shape[0]))
     innovation = np.full((N, m), np.nan)
@@ -271,7 +277,7 @@ def kalman_filter(model: LinearModel, z: np.ndarray, x0: np.ndarray | None = Non
                 segments.append(_Segment(tv_start, k, False, np.array(tv_prior), np.array(tv_post)))
                 tv_prior, tv_post = [], []
             stop = int(next_gap[k])
-            x = _steady_run(model, ss, S_inv_ss, z, k, stop, x, x_prior, x_post, innovation, nis)
+            x = _steady_run(model, ss, S_inv_ss, z, k, stop, x, x_post, innovation, nis)
             var_post[k:stop] = var_post_ss
             nis_dof[k:stop] = m
             segments.append(_Segment(k, stop, True))
@@ -280,7 +286,6 @@ def kalman_filter(model: LinearModel, z: np.ndarray, x0: np.ndarray | None = Non
             continue
         if not tv_prior:
             tv_start = k
-        x_prior[k] = x
         tv_prior.append(P)
         x, P_upd = _update(model, z[k], x, P, k, innovation, nis, nis_dof)
         x_post[k] = x
@@ -292,7 +297,7 @@ def kalman_filter(model: LinearModel, z: np.ndarray, x0: np.ndarray | None = Non
         k += 1
     if tv_prior:
         segments.append(_Segment(tv_start, N, False, np.array(tv_prior), np.array(tv_post)))
-    return FilterResult(model, C, x_prior, x_post, var_post, innovation, nis, nis_dof, ss,
+    return FilterResult(model, C, x_start, x_post, var_post, innovation, nis, nis_dof, ss,
                         segments, P)
 
 
@@ -323,27 +328,37 @@ def _update(model: LinearModel, zk: np.ndarray, x: np.ndarray, P: np.ndarray, k:
     return x, 0.5 * (P + P.T)
 
 
-def _steady_run(model, ss, S_inv, z, start, stop, x, x_prior, x_post, innovation, nis):
+STEADY_BLOCK = 1 << 17
+"""Steps per block of the steady paths: the state is carried from block to block, so the
+temporaries stay at a few blocks' size whatever the run's length."""
+
+
+def _steady_run(model, ss, S_inv, z, start, stop, x, x_post, innovation, nis):
     """Steps [start, stop) with the constant gain; returns the prior for step ``stop``.
 
     x_post[k] = (I - K H) F x_post[k-1] + K z[k] with x_post[start-1] defined by the
-    prior ``x`` at ``start`` (x = F x_post[start-1]); written as a scan from the prior.
+    prior ``x`` at ``start`` (x = F x_post[start-1]); written as a scan from the prior,
+    block by block (:data:`STEADY_BLOCK`).
     """
     F, H, K = model.F, model.H, ss.K
     IKH = np.eye(model.dim_x) - K @ H
-    zs = z[start:stop]
     # x_post[k] = IKH x_prior[k] + K z[k];  x_prior[k+1] = F x_post[k]
     # => x_prior[k+1] = (F IKH) x_prior[k] + F K z[k]
-    A = F @ IKH
-    priors_next = lti_scan(A, zs, x, B=F @ K)             # x_prior[start+1 .. stop]
-    priors = np.vstack([x[None, :], priors_next[:-1]])
-    x_prior[start:stop] = priors
-    post = priors @ IKH.T + zs @ K.T
-    x_post[start:stop] = post
-    y = zs - priors @ H.T
-    innovation[start:stop] = y
-    nis[start:stop] = ((y @ S_inv) * y).sum(axis=1)
-    return priors_next[-1]
+    A, B = F @ IKH, F @ K
+    for a in range(start, stop, STEADY_BLOCK):
+        b = min(stop, a + STEADY_BLOCK)
+        zs = z[a:b]
+        priors = np.empty((b - a, len(x)))
+        priors[0] = x
+        priors_next = lti_scan(A, zs, x, B=B)             # x_prior[a+1 .. b]
+        priors[1:] = priors_next[:-1]
+        np.matmul(priors, IKH.T, out=x_post[a:b])
+        x_post[a:b] += zs @ K.T
+        y = zs - priors @ H.T
+        innovation[a:b] = y
+        nis[a:b] = ((y @ S_inv) * y).sum(axis=1)
+        x = priors_next[-1]
+    return x
 
 
 @dataclass
@@ -399,7 +414,7 @@ def rts_smoother(result: FilterResult, rtol: float = 1e-12) -> SmootherResult:
                 xk, Pk = result.x_post[k], P_post
             else:
                 G = scipy.linalg.solve(prior_next_P, F @ P_post, assume_a="pos").T
-                xk = result.x_post[k] + G @ (x_next - result.x_prior[k + 1])
+                xk = result.x_post[k] + G @ (x_next - F @ result.x_post[k])   # x_prior[k+1] = F x_post[k]
                 Pk = P_post + G @ (P_next - prior_next_P) @ G.T
             xs[k], var[k] = xk, np.einsum("ij,jk,ik->i", C, Pk, C)
             x_next, P_next, prior_next_P = xk, 0.5 * (Pk + Pk.T), seg.P_prior[j]
@@ -410,18 +425,22 @@ def _smooth_steady(result, seg, G, Ps_ss, scale, rtol, x_next, P_next, xs, var):
     """Backward pass over one steady segment; returns (x_s, P_s) at its first step."""
     C, F = result.C, result.model.F
     start, stop = seg.start, seg.stop
-    post = result.x_post[start:stop]
     last = stop - 1                       # the last step that uses the recursion
     if x_next is None:                    # the series ends here: smoothed = filtered
-        xs[last] = post[-1]
+        xs[last] = result.x_post[last]
         var[last] = np.einsum("ij,jk,ik->i", C, result.steady.P_post, C)
-        x_next, P_next = post[-1], result.steady.P_post
+        x_next, P_next = result.x_post[last], result.steady.P_post
         last -= 1
     if last < start:
         return x_next, P_next
-    # x_s[k] = G x_s[k+1] + (I - G F) x_post[k], run backwards from x_s[last + 1]
+    # x_s[k] = G x_s[k+1] + (I - G F) x_post[k], run backwards from x_s[last + 1], by blocks
     IGF = np.eye(len(x_next)) - G @ F
-    xs[start:last + 1] = lti_scan(G, post[last - start::-1], x_next, B=IGF)[::-1]
+    hi = last
+    while hi >= start:
+        lo = max(start, hi - STEADY_BLOCK + 1)
+        back = lti_scan(G, result.x_post[lo:hi + 1][::-1], x_next, B=IGF)   # x_s[hi], ..., x_s[lo]
+        xs[lo:hi + 1] = back[::-1]
+        x_next, hi = back[-1], lo - 1
     # P_s[k] = Ps_ss + G^j D G^jT (j = last + 1 - k), D = P_s[last + 1] - Ps_ss
     var_ss = np.einsum("ij,jk,ik->i", C, Ps_ss, C)
     var[start:last + 1] = var_ss + _decaying_variance(G, P_next - Ps_ss, C, last + 1 - start,

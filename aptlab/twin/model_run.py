@@ -88,11 +88,14 @@ def profiles_of(runlog: rl.RunLog, facility: Facility,
 def twin_of_run(runlog: rl.RunLog, facility: Facility, profiles: Mapping[str, road.Profile], *,
                 dt_s: float = 1e-3, cache_dir: str | Path | None = None,
                 variations: Sequence[TrolleyVariation] = (),
-                duration_s: float | None = None) -> rl.RunLog:
+                duration_s: float | None = None, internals: bool = False) -> rl.RunLog:
     """The model's run log of the logged run ``runlog`` (same start time and length).
 
     ``variations`` change chosen trolleys of the model (an updated twin,
     :mod:`aptlab.twin.updating`); ``duration_s`` simulates only the run's first seconds.
+    The log holds the log format's topics (every sensor on every trolley) and the contact
+    forces; ``internals`` adds the twin's own ``/twin/...`` topics (bearings, chassis,
+    wheels, drive), which more than double its size (9 GB for an hour at 1 kHz with them).
     """
     span = runlog.span_ns
     if span is None:
@@ -105,11 +108,14 @@ def twin_of_run(runlog: rl.RunLog, facility: Facility, profiles: Mapping[str, ro
     steady = len(set(schedule.speed_mps)) == 1 and len(set(schedule.sideslip_rad)) == 1
     t_rev = 2.0 * math.pi * facility.geometry.track_radius_m / max(schedule.speed_mps[0], 1e-9)
     if steady and schedule.speed_mps[0] > 0.0 and duration > DEFAULT_SETTLE_S + t_rev:
+        topics = None if internals else list(rl.standard_topics(facility.geometry.n_trolleys, truth=True))
         log = steady_run(facility, profiles, schedule.speed_mps[0], schedule.sideslip_rad[0], duration,
-                         options=options, cache_dir=cache_dir, variations=variations)
+                         options=options, cache_dir=cache_dir, variations=variations, topics=topics)
     else:
         with Twin(facility, dict(profiles), options, variations) as twin:
             log = twin.run(duration, schedule)
+        if not internals:
+            log.topics = {n: t for n, t in log.topics.items() if not n.startswith("/twin/")}
     log.facility = facility
     log.metadata = dict(runlog.metadata)
     log.source = f"twin of {runlog.source}"

@@ -207,7 +207,7 @@ def extend_by_angle(log: rl.RunLog, rev_start_s: float, duration_s: float,
     n_early = int(np.count_nonzero(~late))
     if n_early > len(t_sim) or np.any(late[:n_early]):
         raise InputError("extend_by_angle: sample_dt_s must be the simulation's sample step")
-    for name in names:
+    for name in (n for n in names if n != rl.SETPOINT):
         topic = log.topic(name)
         if len(topic) != len(t_sim):
             raise InputError(f"extend_by_angle: topic {name} is not on the shaft's time axis")
