@@ -6,7 +6,9 @@ the store (:mod:`aptlab.store`) one run at a time. A worker writes its tables in
 store's staging folder and returns a small summary, so only file paths, parameters and
 summaries cross process boundaries; the parent alone writes the catalog. A worker that
 dies has its run tried again; a nightly killed at any point and started again ends with
-the store an uninterrupted night would have given.
+the store an uninterrupted night would have given. At the end, still under the store's
+write lock, the ``[retention]`` limits prune old recordings and estimates
+(:func:`apply_retention`).
 """
 
 from __future__ import annotations
@@ -26,9 +28,9 @@ import pandas as pd
 from aptlab._threads import one_thread_per_process
 from aptlab.damage import DamageResult
 from aptlab.errors import InputError
-from aptlab.pipeline import PipelineConfig, pipeline_from_dict, process_run
+from aptlab.pipeline import PipelineConfig, RetentionSettings, pipeline_from_dict, process_run
 from aptlab.runlog import safe_run_id
-from aptlab.store import DONE, Store, StoreError, content_hash
+from aptlab.store import DONE, Pruned, Store, StoreError, content_hash
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +43,7 @@ class NightSummary:
     already_done: int = 0
     processed: list[dict[str, Any]] = field(default_factory=list)
     failed: list[dict[str, Any]] = field(default_factory=list)
+    pruned: list[Pruned] = field(default_factory=list)
     report: str | None = None
 
     @property
@@ -116,7 +119,21 @@ def nightly(incoming: str | Path, store_root: str | Path, config: PipelineConfig
         from aptlab.report import write_night_report
 
         summary.report = str(write_night_report(store, summary))
+        summary.pruned = apply_retention(store, config.retention)
     return summary
+
+
+def apply_retention(store: Store, retention: RetentionSettings) -> list[Pruned]:
+    """Prune the recordings and estimates beyond the ``[retention]`` limits (the caller
+    holds the store's write lock); returns what was removed."""
+    limits = {"recording": (retention.recordings_nights, retention.recordings_max_GB),
+              "estimates": (retention.estimates_nights, retention.estimates_max_GB)}
+    pruned = []
+    for kind, (nights, max_gb) in limits.items():
+        pruned += store.prune(kind, keep_nights=nights, max_bytes=int(max_gb * 1e9))
+    if pruned:
+        log.info("retention: removed %d files, %.1f MB", len(pruned), sum(p.size_bytes for p in pruned) / 1e6)
+    return pruned
 
 
 def _commit(store: Store, res: dict[str, Any], summary: NightSummary) -> None:

@@ -97,6 +97,22 @@ class RunSettings:
 
 
 @dataclass(frozen=True)
+class RetentionSettings:
+    """How long the store keeps each run's large, re-computable files (0: for ever).
+
+    Applied at the end of every nightly (:func:`aptlab.nightly.apply_retention`). Nights
+    are the distinct run dates of the store, newest first; a size limit keeps the newest
+    files that fit. The catalog, the damage tables and every other table stay.
+    """
+
+    recordings_nights: int = cfg.quantity(0, 100_000, "nights", "keep the .rrd of the last N nights", default=30)
+    recordings_max_GB: float = cfg.quantity(0.0, 1e6, "GB", "keep the newest .rrd files within", default=0.0)
+    estimates_nights: int = cfg.quantity(0, 100_000, "nights", "keep the estimates of the last N nights",
+                                         default=0)
+    estimates_max_GB: float = cfg.quantity(0.0, 1e6, "GB", "keep the newest estimates within", default=0.0)
+
+
+@dataclass(frozen=True)
 class PipelineConfig:
     """A pipeline definition (``pipelines/nightly.toml``)."""
 
@@ -105,6 +121,7 @@ class PipelineConfig:
     damage: DamageSettings = DamageSettings()
     recording: RecordingSettings = RecordingSettings()
     run: RunSettings = RunSettings()
+    retention: RetentionSettings = RetentionSettings()
     source: str = field(default="<defaults>", compare=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -115,7 +132,7 @@ class PipelineConfig:
 
 
 _PIPELINE_SECTIONS = {"stages": StageSettings, "twin": TwinSettings, "damage": DamageSettings,
-                      "recording": RecordingSettings, "run": RunSettings}
+                      "recording": RecordingSettings, "run": RunSettings, "retention": RetentionSettings}
 
 
 def pipeline_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> PipelineConfig:

@@ -2,7 +2,8 @@
 
 Layout of a store folder::
 
-    catalog.sqlite          runs: content hash, status, reason, timings, versions, quality
+    catalog.sqlite          runs: content hash, status, reason, timings, versions, quality;
+                            pruned: the files retention removed (:meth:`Store.prune`)
     runs/facility=F/date=D/run=R/<table>.parquet   (Hive partitions: pandas, DuckDB, Spark)
     .staging/               tables being written (never read)
     .lock                   held by the process that writes (one nightly at a time)
@@ -13,7 +14,8 @@ moved into place with one ``rename``; only then does a catalog transaction mark 
 run done. A process killed at any point leaves either no trace of the run or a
 ``running`` row and perhaps an orphan folder, which the next open clears, so the run
 is processed again and never counted twice. Readers only read runs the catalog says
-are done.
+are done. Retention (:meth:`Store.prune`) removes only the files of :data:`PRUNABLE`
+(recordings, decimated estimates), never a catalog row or a damage table.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import errno
 import fcntl
 import hashlib
 import json
+import logging
 import os
 import shutil
 import sqlite3
@@ -37,8 +40,12 @@ from aptlab import __version__
 from aptlab.errors import AptlabError, InputError
 from aptlab.runlog import safe_run_id
 
+log = logging.getLogger(__name__)
+
 STATUSES = ("running", "done", "done_with_losses", "failed")
 DONE = ("done", "done_with_losses")
+PRUNABLE = {"recording": "*.rrd", "estimates": "estimates.parquet"}
+"""What retention may remove from a run's folder: kind -> file pattern. Nothing else."""
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -64,6 +71,15 @@ CREATE TABLE IF NOT EXISTS names (
     seen_at_ns       INTEGER NOT NULL,
     PRIMARY KEY (source_path, content_sha256)
 );
+CREATE TABLE IF NOT EXISTS pruned (
+    content_sha256   TEXT NOT NULL REFERENCES runs(content_sha256),
+    kind             TEXT NOT NULL,
+    file             TEXT NOT NULL,
+    size_bytes       INTEGER NOT NULL,
+    rule             TEXT NOT NULL,
+    pruned_at_ns     INTEGER NOT NULL,
+    PRIMARY KEY (content_sha256, file)
+);
 """
 
 
@@ -73,6 +89,18 @@ class StoreError(AptlabError):
 
 class StoreBusyError(StoreError):
     """Another process holds the store's write lock."""
+
+
+@dataclass(frozen=True)
+class Pruned:
+    """One file retention removed: its run, kind (a key of :data:`PRUNABLE`), path
+    relative to the store, size [bytes] and the rule that removed it."""
+
+    content_sha256: str
+    kind: str
+    file: str
+    size_bytes: int
+    rule: str
 
 
 @dataclass(frozen=True)
@@ -105,6 +133,7 @@ class Store:
     def __init__(self, root: Path, db: sqlite3.Connection) -> None:
         self.root = root
         self.db = db
+        self._locked = False
 
     # ---- opening and locking ---------------------------------------------------------
     @classmethod
@@ -162,8 +191,10 @@ class Store:
             os.ftruncate(fd, 0)
             os.pwrite(fd, f"pid {os.getpid()} since {time.strftime('%Y-%m-%d %H:%M:%S')}".encode(), 0)
             self._recover()
+            self._locked = True
             yield
         finally:
+            self._locked = False
             os.close(fd)             # closing releases the lock
 
     def _recover(self) -> None:
@@ -213,6 +244,7 @@ class Store:
             prev = self.db.execute("SELECT attempts FROM runs WHERE content_sha256 = ?", (sha256,)).fetchone()
             attempts = 1 + (prev[0] if prev else 0)
             self.db.execute("DELETE FROM names WHERE content_sha256 = ?", (sha256,))
+            self.db.execute("DELETE FROM pruned WHERE content_sha256 = ?", (sha256,))
             self.db.execute("DELETE FROM runs WHERE content_sha256 = ?", (sha256,))
             self.db.execute(
                 "INSERT INTO runs (content_sha256, run_id, facility_id, run_date, source_path, size_bytes,"
@@ -279,6 +311,87 @@ class Store:
         except sqlite3.OperationalError:   # the disk is full even for the catalog: the
             pass                           # row stays 'running' and the next open clears it
 
+    # ---- retention ---------------------------------------------------------------------
+    def prune(self, kind: str, keep_nights: int = 0, max_bytes: int = 0) -> list[Pruned]:
+        """Remove the ``kind`` files (:data:`PRUNABLE`) of the done runs beyond the limits.
+
+        Kept are the files of the runs of the newest ``keep_nights`` run dates (0: all)
+        and, of those, the newest whose total stays within ``max_bytes`` (0: no limit).
+        Each removal is logged and recorded in the ``pruned`` table; the run's row and
+        its other tables stay. Only under :meth:`write_lock`. A catalog partition that
+        does not resolve to a run folder inside ``STORE/runs`` is skipped with a warning.
+        """
+        if kind not in PRUNABLE:
+            raise InputError(f"retention: unknown kind {kind!r}; expected one of {', '.join(PRUNABLE)}")
+        if not self._locked:
+            raise StoreError(f"{self.root}: pruning needs the store's write lock")
+        rows = self.db.execute(
+            "SELECT content_sha256, run_date, partition FROM runs WHERE partition IS NOT NULL AND status IN "
+            "(?, ?) ORDER BY run_date DESC, finished_at_ns DESC, content_sha256", DONE).fetchall()
+        nights = sorted({date for _, date, _ in rows}, reverse=True)
+        recent = set(nights[:keep_nights]) if keep_nights else set(nights)
+        kept_bytes, full, out = 0, False, []
+        for sha, date, partition in rows:
+            for path in _prunable_files(self._run_folder(partition), kind):
+                size = path.stat().st_size
+                full = full or bool(max_bytes) and kept_bytes + size > max_bytes   # older ones go too
+                if date not in recent:
+                    rule = f"older than the last {keep_nights} nights"
+                elif full:
+                    rule = f"beyond {max_bytes / 1e9:g} GB of newer {kind} files"
+                else:
+                    kept_bytes += size
+                    continue
+                out.append(self._remove(Pruned(sha, kind, str(path.relative_to(self.root)), size, rule)))
+        return [p for p in out if p is not None]
+
+    def _run_folder(self, partition: str) -> Path | None:
+        """The folder of a catalog partition, if it resolves to a run folder inside STORE/runs."""
+        runs = (self.root / "runs").resolve()
+        folder = (self.root / partition).resolve()
+        if folder.parent.parent.parent != runs or not folder.name.startswith("run="):
+            log.warning("retention: partition %r of the catalog is not a run folder inside %s; "
+                        "nothing removed there", partition, runs)
+            return None
+        return folder if folder.is_dir() else None
+
+    def _remove(self, item: Pruned) -> Pruned | None:
+        """Delete one file and record it; None (and a warning) if the OS refuses."""
+        try:
+            (self.root / item.file).unlink()
+        except OSError as exc:
+            log.warning("retention: cannot remove %s (%s)", item.file, exc.strerror or exc)
+            return None
+        self.db.execute("INSERT OR REPLACE INTO pruned VALUES (?, ?, ?, ?, ?, ?)",
+                        (item.content_sha256, item.kind, item.file, item.size_bytes, item.rule, time.time_ns()))
+        log.info("retention: removed %s (%.1f MB): %s", item.file, item.size_bytes / 1e6, item.rule)
+        return item
+
+    def retention_summary(self) -> pd.DataFrame:
+        """Per kind of :data:`PRUNABLE`: files kept and removed, their sizes [bytes] and
+        the time of the last removal [UTC epoch ns, 0 if none]."""
+        kept = {kind: [0, 0] for kind in PRUNABLE}
+        for rec in self.runs():
+            folder = self._run_folder(rec.partition) if rec.status in DONE and rec.partition else None
+            for kind in PRUNABLE:
+                for path in _prunable_files(folder, kind):
+                    kept[kind][0] += 1
+                    kept[kind][1] += path.stat().st_size
+        rows = []
+        for kind, (n, size) in kept.items():
+            gone = self.db.execute("SELECT COUNT(*), COALESCE(SUM(size_bytes), 0), COALESCE(MAX(pruned_at_ns), 0)"
+                                   " FROM pruned WHERE kind = ?", (kind,)).fetchone()
+            rows.append({"kind": kind, "kept": n, "kept_bytes": size, "removed": gone[0],
+                         "removed_bytes": gone[1], "last_removed_ns": gone[2]})
+        return pd.DataFrame(rows)
+
+    def pruned_kinds(self) -> dict[str, list[str]]:
+        """content_sha256 -> the kinds of file retention removed from that run."""
+        out: dict[str, list[str]] = {}
+        for sha, kind in self.db.execute("SELECT DISTINCT content_sha256, kind FROM pruned ORDER BY kind"):
+            out.setdefault(sha, []).append(kind)
+        return out
+
     # ---- reading -----------------------------------------------------------------------
     def read_table(self, name: str) -> pd.DataFrame:
         """One table over every done run, with the partition columns (facility, date, run)."""
@@ -307,6 +420,13 @@ class Store:
             if rec.partition and path.exists():
                 out[name] = pd.read_parquet(path)
         return out
+
+
+def _prunable_files(folder: Path | None, kind: str) -> list[Path]:
+    """The regular files (not symlinks) of ``kind`` directly in a run folder."""
+    if folder is None:
+        return []
+    return sorted(p for p in folder.glob(PRUNABLE[kind]) if p.is_file() and not p.is_symlink())
 
 
 def _partition(rec: RunRecord) -> str:

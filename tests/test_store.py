@@ -5,10 +5,12 @@ import shutil
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pandas as pd
 import pytest
 
+from aptlab.errors import InputError
 from aptlab.store import Store, StoreBusyError, StoreError, content_hash
 
 
@@ -141,3 +143,89 @@ def test_open_refuses_what_is_not_a_store(tmp_path):
         Store.open(tmp_path / "file")
     with pytest.raises(StoreError, match="no such store"):
         Store.open(tmp_path / "absent", create=False)
+
+
+# ---- retention -------------------------------------------------------------------------
+
+def process_with_files(store, sha, date, rrd_bytes=1000, estimates_rows=100):
+    """A done run of ``date`` with a recording, estimates and a damage table, staged as a
+    worker stages them."""
+    run_id = f"run-{sha[0]}"
+    store.begin_run(sha, run_id, "reference", date, f"/in/{run_id}.mcap", 123)
+    staging = store.staging_path(sha)
+    staging.mkdir(parents=True)
+    (staging / f"{run_id}.rrd").write_bytes(os.urandom(rrd_bytes))
+    pd.DataFrame({"t_ns": range(estimates_rows), "fz_N": 1.0}).to_parquet(staging / "estimates.parquet")
+    tables(1)["passes"].to_parquet(staging / "passes.parquet", index=False)
+    return store.finish_run(sha, None, timings_s={"total": 1.0})
+
+
+def files_of(root, pattern):
+    return sorted(p.relative_to(root).as_posix() for p in (root / "runs").rglob(pattern))
+
+
+def test_retention_by_nights_removes_only_old_recordings(tmp_path):
+    root = tmp_path / "s"
+    dates = ["2026-12-01", "2026-12-02", "2026-12-02", "2026-12-05"]      # three nights
+    with Store.open(root) as st, st.write_lock():
+        for k, date in enumerate(dates):
+            process_with_files(st, "abcd"[k] * 64, date)
+        catalog = st.catalog()
+        passes = st.read_table("passes")
+        rrd_before = files_of(root, "*.rrd")
+        gone = st.prune("recording", keep_nights=2)
+        assert sorted(p.file for p in gone) == rrd_before[:1]               # the night of 12-01
+        assert {p.rule for p in gone} == {"older than the last 2 nights"}
+        assert files_of(root, "*.rrd") == rrd_before[1:]
+        assert len(files_of(root, "estimates.parquet")) == len(files_of(root, "passes.parquet")) == 4
+        pd.testing.assert_frame_equal(st.catalog(), catalog)                # no row touched
+        pd.testing.assert_frame_equal(st.read_table("passes"), passes)
+        assert st.prune("recording", keep_nights=2) == []                   # nothing more to do
+        assert st.pruned_kinds() == {"a" * 64: ["recording"]}
+        summary = st.retention_summary().set_index("kind")
+    assert summary.loc["recording", ["kept", "kept_bytes", "removed", "removed_bytes"]].tolist() == [3, 3000, 1, 1000]
+    assert summary.loc["estimates", "kept"] == 4 and summary.loc["estimates", "removed"] == 0
+
+
+def test_retention_by_size_keeps_the_newest_files_that_fit(tmp_path):
+    root = tmp_path / "s"
+    with Store.open(root) as st, st.write_lock():
+        for sha, date, size in (("a", "2026-12-01", 100), ("b", "2026-12-02", 5000), ("c", "2026-12-03", 3000),
+                                ("d", "2026-12-04", 4000)):
+            process_with_files(st, sha * 64, date, rrd_bytes=size)
+        gone = st.prune("recording", max_bytes=8000)
+        kept = files_of(root, "*.rrd")
+    # newest first: d (4000) and c (3000) fit in 8000; b does not, and a, older, goes too
+    assert [p.content_sha256[0] for p in gone] == ["b", "a"]
+    assert all("beyond 8e-06 GB" in p.rule for p in gone)
+    assert [Path(k).parts[3][-12:] for k in kept] == ["c" * 12, "d" * 12]
+
+
+def test_retention_removes_nothing_outside_the_store(tmp_path, caplog):
+    root = tmp_path / "s"
+    victim_dir = tmp_path / "victim" / "facility=x" / "date=y" / "run=z"
+    victim_dir.mkdir(parents=True)
+    victim = victim_dir / "precious.rrd"
+    victim.write_bytes(b"keep me")
+    with Store.open(root) as st, st.write_lock():
+        process_with_files(st, "a" * 64, "2026-12-01")
+        process_with_files(st, "b" * 64, "2026-12-02")
+        rec = st.lookup("b" * 64)
+        (root / rec.partition / "link.rrd").symlink_to(victim)              # a link in a run folder
+        st.db.execute("UPDATE runs SET partition = ? WHERE content_sha256 = ?",     # a tampered catalog
+                      ("runs/../../victim/facility=x/date=y/run=z", "a" * 64))
+        with caplog.at_level("WARNING", logger="aptlab.store"):
+            assert st.prune("recording", keep_nights=1) == []             # b is the last night
+            gone = st.prune("recording", max_bytes=1)
+    assert [Path(p.file).name for p in gone] == ["run-b.rrd"]              # the link is not followed
+    assert victim.read_bytes() == b"keep me"
+    assert "not a run folder inside" in caplog.text
+    assert (root / rec.partition / "link.rrd").is_symlink()
+
+
+def test_pruning_needs_the_write_lock(tmp_path):
+    with Store.open(tmp_path / "s") as st:
+        with pytest.raises(StoreError, match="write lock"):
+            st.prune("recording", keep_nights=1)
+        with st.write_lock(), pytest.raises(InputError, match="unknown kind 'damage_passes'"):
+            st.prune("damage_passes", keep_nights=1)

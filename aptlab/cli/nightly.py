@@ -52,5 +52,8 @@ def run(args: argparse.Namespace) -> int:
           f"{len(summary.processed)} processed, {len(summary.failed)} failed")
     for res in summary.failed:
         print(f"  failed: {res['source_path']}: {res['reason']}")
+    for kind in sorted({p.kind for p in summary.pruned}):
+        gone = [p for p in summary.pruned if p.kind == kind]
+        print(f"retention: removed {len(gone)} {kind} files ({sum(p.size_bytes for p in gone) / 1e6:.1f} MB)")
     print(f"report: {summary.report}")
     return 0 if summary.ok else EXIT_SOME_FAILED
