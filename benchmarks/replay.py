@@ -47,6 +47,7 @@ def main() -> None:
         log = simulate_scenario(load_scenario(SCENARIO), duration_s=DURATION_S)
         write_run(tmp / "run.mcap", log)
         samples = sum(len(t) * len(t.fields) for t in log.topics.values())
+        del log                          # an hour of it is GBs the replay should not compete with
         t0 = time.perf_counter()
         info = replay(tmp / "run.mcap", tmp / "run.rrd")
         replay_s = time.perf_counter() - t0
