@@ -391,10 +391,13 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
         res = kalman_filter(model, z, C=C)
     rscale = dict(zip(labels, widen.tolist()))
     if smooth:
-        sm = rts_smoother(res)
+        sm = rts_smoother(res, keep_states=False)
         y, var = sm.y, sm.var
+        del sm
     else:
         y, var = res.y_post, res.var_post
+    consistency = check_innovations(res)
+    del res, z
     est = RunLog(facility=facility, metadata=dict(measured.metadata))
     for r, (i, s) in enumerate(wheels):
         contact = tw[truth_contact_topic(i, s)]
@@ -404,7 +407,7 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
             fields[a] = contact[a] + y[:, k]
             fields[f"{a}_sigma"] = np.sqrt(np.maximum(var[:, k], 0.0))
         est.add(Topic(estimate_topic(i, s), t.copy(), fields))
-    return FusionResult(est, cal, disc, check_innovations(res), labels, states, rscale)
+    return FusionResult(est, cal, disc, consistency, labels, states, rscale)
 
 
 def sensor_estimate(measured: RunLog, cal: Calibration, facility: Facility,

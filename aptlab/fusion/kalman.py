@@ -363,19 +363,30 @@ def _steady_run(model, ss, S_inv, z, start, stop, x, x_post, innovation, nis):
 
 @dataclass
 class SmootherResult:
-    """The RTS smoothed states ``x`` (N, n) and variances ``var`` (N, p) of ``C x``."""
+    """The RTS smoothed outputs ``y = C x`` (N, p) and their variances ``var`` (N, p);
+    the states ``x`` (N, n) unless the smoother was asked for the outputs only."""
 
-    x: np.ndarray
+    x: np.ndarray | None
     var: np.ndarray
     C: np.ndarray
-
-    @property
-    def y(self) -> np.ndarray:
-        """Smoothed outputs ``C x`` (N, p)."""
-        return self.x @ self.C.T
+    y: np.ndarray
 
 
-def rts_smoother(result: FilterResult, rtol: float = 1e-12) -> SmootherResult:
+class _Sink:
+    """Where the smoother puts its states: kept whole, or only as outputs ``C x``."""
+
+    def __init__(self, N: int, n: int, C: np.ndarray, keep_states: bool) -> None:
+        self.x = np.empty((N, n)) if keep_states else None
+        self.y = np.empty((N, C.shape[0]))
+        self.C = C
+
+    def put(self, lo: int, hi: int, states: np.ndarray) -> None:
+        if self.x is not None:
+            self.x[lo:hi] = states
+        self.y[lo:hi] = states @ self.C.T
+
+
+def rts_smoother(result: FilterResult, rtol: float = 1e-12, keep_states: bool = True) -> SmootherResult:
     r"""Rauch-Tung-Striebel fixed-interval smoother over a :class:`FilterResult` [2].
 
     .. math:: G_k = P_k^+ F^T (P_{k+1}^-)^{-1},\quad
@@ -385,15 +396,16 @@ def rts_smoother(result: FilterResult, rtol: float = 1e-12) -> SmootherResult:
     On the filter's steady segments G is constant and the mean recursion runs as a
     backward :func:`lti_scan`; the covariance there is the stationary smoothed one
     (a discrete Lyapunov equation) plus a deviation :math:`G^j D G^{jT}` from the
-    segment end, propagated only while it is larger than ``rtol``.
+    segment end, propagated only while it is larger than ``rtol``. ``keep_states=False``
+    keeps the outputs only (an hour of 53 states is 1.5 GB).
     """
     model, ss, C = result.model, result.steady, result.C
     F = model.F
     N, n = result.x_post.shape
-    xs = np.empty((N, n))
+    sink = _Sink(N, n, C, keep_states)
     var = np.empty((N, C.shape[0]))
     if N == 0:
-        return SmootherResult(xs, var, C)
+        return SmootherResult(sink.x, var, C, sink.y)
     G_ss = scipy.linalg.solve(ss.P_prior, F @ ss.P_post, assume_a="pos").T
     Ps_ss = scipy.linalg.solve_discrete_lyapunov(G_ss, ss.P_post - G_ss @ ss.P_prior @ G_ss.T)
     Ps_ss = 0.5 * (Ps_ss + Ps_ss.T)
@@ -404,7 +416,7 @@ def rts_smoother(result: FilterResult, rtol: float = 1e-12) -> SmootherResult:
     for seg in reversed(result.segments):
         if seg.steady:
             x_next, P_next = _smooth_steady(result, seg, G_ss, Ps_ss, scale, rtol,
-                                            x_next, P_next, xs, var)
+                                            x_next, P_next, sink, var)
             prior_next_P = ss.P_prior
             continue
         for j in range(seg.stop - seg.start - 1, -1, -1):
@@ -416,18 +428,19 @@ def rts_smoother(result: FilterResult, rtol: float = 1e-12) -> SmootherResult:
                 G = scipy.linalg.solve(prior_next_P, F @ P_post, assume_a="pos").T
                 xk = result.x_post[k] + G @ (x_next - F @ result.x_post[k])   # x_prior[k+1] = F x_post[k]
                 Pk = P_post + G @ (P_next - prior_next_P) @ G.T
-            xs[k], var[k] = xk, np.einsum("ij,jk,ik->i", C, Pk, C)
+            sink.put(k, k + 1, xk[None, :])
+            var[k] = np.einsum("ij,jk,ik->i", C, Pk, C)
             x_next, P_next, prior_next_P = xk, 0.5 * (Pk + Pk.T), seg.P_prior[j]
-    return SmootherResult(xs, var, C)
+    return SmootherResult(sink.x, var, C, sink.y)
 
 
-def _smooth_steady(result, seg, G, Ps_ss, scale, rtol, x_next, P_next, xs, var):
+def _smooth_steady(result, seg, G, Ps_ss, scale, rtol, x_next, P_next, sink, var):
     """Backward pass over one steady segment; returns (x_s, P_s) at its first step."""
     C, F = result.C, result.model.F
     start, stop = seg.start, seg.stop
     last = stop - 1                       # the last step that uses the recursion
     if x_next is None:                    # the series ends here: smoothed = filtered
-        xs[last] = result.x_post[last]
+        sink.put(last, last + 1, result.x_post[last:last + 1])
         var[last] = np.einsum("ij,jk,ik->i", C, result.steady.P_post, C)
         x_next, P_next = result.x_post[last], result.steady.P_post
         last -= 1
@@ -439,7 +452,7 @@ def _smooth_steady(result, seg, G, Ps_ss, scale, rtol, x_next, P_next, xs, var):
     while hi >= start:
         lo = max(start, hi - STEADY_BLOCK + 1)
         back = lti_scan(G, result.x_post[lo:hi + 1][::-1], x_next, B=IGF)   # x_s[hi], ..., x_s[lo]
-        xs[lo:hi + 1] = back[::-1]
+        sink.put(lo, hi + 1, back[::-1])
         x_next, hi = back[-1], lo - 1
     # P_s[k] = Ps_ss + G^j D G^jT (j = last + 1 - k), D = P_s[last + 1] - Ps_ss
     var_ss = np.einsum("ij,jk,ik->i", C, Ps_ss, C)
@@ -447,7 +460,7 @@ def _smooth_steady(result, seg, G, Ps_ss, scale, rtol, x_next, P_next, xs, var):
                                                       rtol * np.maximum(var_ss, 1e-300))[::-1]
     j = last + 1 - start
     Gj = np.linalg.matrix_power(G, j)
-    return xs[start], Ps_ss + Gj @ (P_next - Ps_ss) @ Gj.T
+    return x_next, Ps_ss + Gj @ (P_next - Ps_ss) @ Gj.T     # x_next is now x_s[start]
 
 
 def _decaying_variance(G: np.ndarray, D: np.ndarray, C: np.ndarray, J: int,
