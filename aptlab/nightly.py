@@ -18,6 +18,7 @@ import json
 import logging
 import multiprocessing
 import os
+import resource
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +34,15 @@ from aptlab.runlog import safe_run_id
 from aptlab.store import DONE, Pruned, Store, StoreError, content_hash
 
 log = logging.getLogger(__name__)
+
+MEMORY_PER_DECODED_BYTE = 3.0
+"""Bytes of worker memory a run needs per byte of its decoded log (int64 times and float64
+fields of every topic: ~1.1 kB per millisecond of a full-sensor 1 kHz run, 4 GB an
+hour), beyond the worker's fixed start. Alive together at fusion, the peak: the log (1),
+the twin's prediction on one shared clock (0.8), the filter's measurements (29 per
+sample, 0.2) and filtered states for the smoother's backward pass (53, 0.4), the
+estimates with their sigmas (0.4); 2.8, rounded up for the allocator.
+``tests/test_nightly_memory.py`` and ``benchmarks/nightly.py`` measure against it."""
 
 
 @dataclass
@@ -76,7 +86,9 @@ def stage_run(path: str, sha: str, staging_root: str, config_dict: dict[str, Any
     """Worker entry: process one file into ``staging_root/sha`` and return its summary.
 
     Takes only a path and plain parameters and returns plain data, so it runs the
-    same in a local process and on a Dask worker with the store on a shared disk.
+    same in a local process and on a Dask worker with the store on a shared disk. The
+    summary's ``peak_rss_bytes`` is the worker process's peak resident memory so far
+    (over every run it did) [bytes].
     """
     config = pipeline_from_dict(config_dict, source="pipeline")
     staging = Path(staging_root) / sha
@@ -86,6 +98,7 @@ def stage_run(path: str, sha: str, staging_root: str, config_dict: dict[str, Any
         table.to_parquet(staging / f"{name}.parquet", index=False)
     summary = outcome.summary()
     summary["sha256"] = sha
+    summary["peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024   # Linux: kB
     return summary
 
 
@@ -154,7 +167,8 @@ def _commit(store: Store, res: dict[str, Any], summary: NightSummary) -> None:
         summary.failed.append(res)
         return
     summary.processed.append(res)
-    log.info("run %s %s in %.1f s", res["run_id"], res["status"], res["timings_s"].get("total", 0.0))
+    log.info("run %s %s in %.1f s, worker peak RSS %.0f MB", res["run_id"], res["status"],
+             res["timings_s"].get("total", 0.0), res.get("peak_rss_bytes", 0) / 1e6)
 
 
 def _local_runner(workers: int, max_attempts: int):
