@@ -57,9 +57,9 @@ def test_worker_memory_grows_no_faster_than_today(growth):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="the worker's peak is in fusion (aptlab/fusion), whose per-sample filter "
-                   "outputs and measurement matrix are alive with the log and the twin's log, plus the heap the "
-                   "reader's decoding leaves: 5.3-5.5 x the decoded growth on this pair, 4.6 x from 10 min to 1 h, "
-                   "against 3 x")
+                   "outputs and measurements are alive with the log and the twin's log, and freed arrays under "
+                   "glibc's dynamic mmap threshold stay in the heap: 5.3-5.5 x the decoded growth on this pair, "
+                   "4.6 x from 10 min to 1 h, against 3 x")
 def test_worker_memory_grows_only_by_the_arrays_the_run_needs(growth):
     rss, decoded = growth
     assert rss <= MEMORY_PER_DECODED_BYTE * decoded, f"peak RSS grew {rss / decoded:.1f} x the decoded growth"
