@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from aptlab.fusion.consistency import check_innovations
-from aptlab.fusion.estimator import autocovariance_least_squares, fuse, sensor_estimate
+from aptlab.fusion.estimator import autocovariance_least_squares, fuse, sensor_estimate, tie_rod_relation
 from aptlab.fusion.kalman import LinearModel, kalman_filter
 from aptlab.pipeline import PipelineConfig, fuse_run, run_twin
 from aptlab.noise import noise_variance
@@ -123,9 +123,10 @@ def test_trolleys_without_hub_transducers_meet_the_targets(runs, fused, trolley)
 
 @pytest.mark.xfail(reason="issue 5: rough road: the update matches this rig to 0.1-3 N, inside "
                           "the discrepancy model's 1 N floors: coverage 1.000 everywhere; class "
-                          "C + A: fz 0.971-1.000 (trolley 2 1.000/1.000), fy 0.46-1.00 (trolley 4 "
-                          "right 0.46: a trolley's two fy are seen only as the tie rods' weighted "
-                          "sum); seed 5 instead of 3: fz 0.76-1.00, fy 0.59-1.00 (see "
+                          "C + A: fz 0.971-1.000 (trolley 2 1.000/1.000), fy 0.79-1.00 (trolley 2 "
+                          "0.79/0.80: its fy 47 N off where its twin is 8 N off, the tie rod's "
+                          "slow relation error, real against twin, taken for side force; trolleys "
+                          "3, 4 1.000); seed 5 instead of 3: fz 0.76-1.00, fy 0.96-1.00 (see "
                           "docs/fusion.md)", strict=False)
 @pytest.mark.parametrize("trolley", [2, 3, 4])
 def test_two_sigma_coverage_between_90_and_99_percent(runs, fused, trolley):
@@ -136,15 +137,28 @@ def test_two_sigma_coverage_between_90_and_99_percent(runs, fused, trolley):
 
 
 @pytest.mark.xfail(reason="issue 5: held-out NIS per measurement: rough road 0.977 (band "
-                          "0.992-1.008; channels 0.91-1.02); class C + A 1.002 (band 0.991-1.009) "
-                          "but its channels 0.77-1.47 (hub fx 1.40-1.47, innovations' lag-1 up to "
-                          "0.55) and with seed 5 instead of 3 0.959: not held (see docs/fusion.md)",
+                          "0.992-1.008; channels 0.91-1.02); class C + A 1.008 (band 0.991-1.009) "
+                          "but its channels 0.76-1.47 (hub fx 1.40-1.47, innovations' lag-1 up to "
+                          "0.55) and with seed 5 instead of 3 0.944: not held (see docs/fusion.md)",
                    strict=False)
 def test_nis_within_its_95_percent_band(fused):
     """Issue 5: the time-average NIS per measurement, on the part of the run the noise
     identification did not see, within its two-sided 95 % chi-square band."""
     c = fused.consistency
     assert c.nis_band[0] <= c.nis_mean <= c.nis_band[1], c
+
+
+@pytest.mark.parametrize("trolley", [2, 3, 4])
+def test_side_forces_seen_only_through_the_tie_rods_within_one_percent(runs, fused, trolley):
+    """A trolley without hubs has its two fy only in its tie rod's relation (on class C
+    not even apart: :func:`tie_rod_relation` keeps their sum) beside that relation's own
+    error: fused fy within 1 % of its RMS. It was 1.6-2.3 % (120-170 N) on class C while
+    the tie-rod coefficients were fitted apart on a twin that moved both wheels alike
+    and the identification scaled these wheels' fy on the tie rods alone; now 0.2-0.6 %
+    (seed 5 0.6-0.8 %)."""
+    for side in SIDES:
+        est, _, _, rms = errors(runs, fused, trolley, side, "fy_N")
+        assert est <= 0.01 * rms, (side, est, rms)
 
 
 def test_the_hub_trolley_follows_its_transducers(runs, fused):
@@ -240,3 +254,35 @@ def test_identification_does_not_hide_a_model_error_of_structure():
     _, found = _identify(LinearModel(F, H, Q, R), z, half)
     after = check_innovations(kalman_filter(found, z), start=half)
     assert not after.nis_ok and not after.white, after
+
+
+def _tie_rod_case(split_N, seed=2, n=20_000, dt=1e-3):
+    """Two side forces with a common part (1 kN, 1 s correlation) and a left-right part
+    of ``split_N`` (0.3 s), a tie rod of 0.4 fy_L + 0.1 fy_R + 300 N of coloured residual
+    (20 ms), as the aligning moments leave it."""
+    rng = np.random.default_rng(seed)
+
+    def gm(sigma, tau):
+        phi = np.exp(-dt / tau)
+        w = rng.normal(0.0, sigma * np.sqrt(1 - phi**2), n)
+        x = np.empty(n)
+        x[0] = rng.normal(0.0, sigma)
+        for k in range(1, n):
+            x[k] = phi * x[k - 1] + w[k]
+        return x
+
+    common, split = gm(1000.0, 1.0), gm(split_N, 0.3)
+    fy_l, fy_r = -7000.0 + common + split, -7000.0 + common - split
+    force = 0.4 * fy_l + 0.1 * fy_r + 2000.0 + gm(300.0, 0.02)
+    return fy_l, fy_r, force
+
+
+def test_tie_rod_relation_splits_the_side_forces_only_where_the_twin_tells_them_apart():
+    """A left-right part of 400 N gives a_L, a_R back (0.4, 0.1, to the residual's
+    sampling error); one of 10 N, under the 300 N residual, cannot: the relation falls
+    back to the pair's sum (a_L = a_R = 0.25, the mean of the two)."""
+    (a_l, a_r, offset, res), resid = tie_rod_relation(*_tie_rod_case(400.0), 1e-3)
+    assert abs(a_l - 0.4) < 0.03 and abs(a_r - 0.1) < 0.03, (a_l, a_r)
+    assert 250.0 < res < 350.0 and resid.shape == (20_000,)
+    (a_l, a_r, _, _), _ = tie_rod_relation(*_tie_rod_case(10.0), 1e-3)
+    assert a_l == a_r and abs(a_l - 0.25) < 0.03, (a_l, a_r)

@@ -111,6 +111,47 @@ def _lstsq(columns: list[np.ndarray], y: np.ndarray) -> tuple[np.ndarray, float]
     return coef, float(np.std(resid))
 
 
+TIE_ROD_SPLIT_T = 3.0
+"""Smallest t statistic [-] of the tie-rod relation's left-right coefficient for the
+relation to tell a trolley's two side forces apart (:func:`tie_rod_relation`)."""
+
+
+def tie_rod_relation(fy_left: np.ndarray, fy_right: np.ndarray, force: np.ndarray,
+                     dt: float) -> tuple[tuple[float, float, float, float], float]:
+    r"""The tie-rod force as a linear function of the trolley's two side forces, fitted
+    on the twin: :math:`T = a_L F_{y,L} + a_R F_{y,R} + b` [N].
+
+    Fitted as :math:`T = \alpha (F_{y,L} + F_{y,R}) + \beta (F_{y,L} - F_{y,R}) + b`,
+    :math:`a_{L,R} = \alpha \pm \beta`. Where the twin's run moves both wheels alike
+    (the same sideslip, both paths rough), the difference is hardly excited and
+    :math:`\beta` is the fit of the residual (the aligning moments' share, as large
+    as the force's variation): on 10 s of class C it made :math:`a_L = 0.29, a_R =
+    -0.34` on one trolley and -0.24, -0.17 on the next, and the filter moved the two fy
+    apart by 40-70 N on the tie rod's noise. :math:`\beta` is kept only when its t
+    statistic reaches :data:`TIE_ROD_SPLIT_T`, its standard error counting one
+    independent sample per two correlation times of the residual (G. V. Bayley, J. M.
+    Hammersley, "The 'effective' number of independent observations in an
+    autocorrelated time series", J. R. Stat. Soc. Suppl. 8 (1946) 184-197); otherwise :math:`a_L = a_R` and the tie rod measures the
+    pair's sum only.
+
+    Returns ((a_L, a_R, b, residual std [N]), the residual (len(force),) [N]).
+    """
+    total, split = fy_left + fy_right, fy_left - fy_right
+    coef, res = _lstsq([total, split, 1.0], force)
+    resid = force - (coef[0] * total + coef[1] * split + coef[2])
+    ok = np.isfinite(resid)
+    tau = max(correlation_time_s(resid[ok], dt), 2 * dt)
+    X = np.column_stack([total[ok], split[ok], np.ones(ok.sum())])
+    n_eff = max(ok.sum() * dt / (2.0 * tau), 4.0)
+    cov = res**2 * np.linalg.pinv(X.T @ X) * (ok.sum() / n_eff)
+    if abs(coef[1]) < TIE_ROD_SPLIT_T * np.sqrt(max(cov[1, 1], 0.0)):
+        coef, res = _lstsq([total, 1.0], force)
+        coef = np.array([coef[0], 0.0, coef[1]])
+        resid = force - (coef[0] * total + coef[2])
+    a_l, a_r = coef[0] + coef[1], coef[0] - coef[1]
+    return (float(a_l), float(a_r), float(coef[2]), res), resid
+
+
 def stroke_mass_kg(facility: Facility) -> float:
     """The mass that moves with the stroke at the wheel centre [kg]: the unsprung mass
     with the trailing arm counted at its effective m/3 (a uniform bar about its pivot,
@@ -163,9 +204,7 @@ def calibrate(modelled: RunLog, facility: Facility) -> Calibration:
             fy[side] = c["fy_N"]
         tr = modelled.topics.get(tie_rod_topic(i))
         if tr is not None and min(np.std(fy["left"]), np.std(fy["right"])) >= TIE_ROD_EXCITATION_N:
-            coef, res = _lstsq([fy["left"], fy["right"], 1.0], tr.fields["force_N"])
-            tie[i] = (float(coef[0]), float(coef[1]), float(coef[2]), res)
-            resid = tr.fields["force_N"] - (coef[0] * fy["left"] + coef[1] * fy["right"] + coef[2])
+            tie[i], resid = tie_rod_relation(fy["left"], fy["right"], tr.fields["force_N"], dt)
             tie_tau[i] = max(correlation_time_s(resid[np.isfinite(resid)], dt), 2 * dt)
             d = tr.fields["displacement_m"]
             if np.std(d) > 1e-5:
@@ -403,6 +442,11 @@ def autocovariance_least_squares(model: LinearModel, innovation: np.ndarray, lag
     return weights[:len(Q_parts)], weights[len(Q_parts):]
 
 
+SHARED_AXES = ("fx_N",)
+"""Axes whose parts without a sensor of their own share one identified weight per part:
+the shaft torque measures the sum of every wheel's fx (:func:`_identify_noise`)."""
+
+
 def _identify_noise(model: LinearModel, innovation: np.ndarray, states: list[str],
                     r_floor: np.ndarray, dt: float,
                     input_parts: list[tuple[np.ndarray, np.ndarray]] = (),
@@ -420,20 +464,34 @@ def _identify_noise(model: LinearModel, innovation: np.ndarray, states: list[str
     the stroke relation, through the input matrix): each is its floor plus a weight
     times its first guess, the weight identified like the others. The biases' random
     walks, and the rate-error states of wheels without a hub (no innovation sees them),
-    are kept as they are; a hubbed wheel's rate error is one of ``input_parts``. The parts of ``unseen`` ("i/side/axis": a wheel and axis with no sensor
-    of its own, its statistics those of the worst fitted wheel) share one weight per
-    axis and part (slow, fast): their innovations see only sums of them (the tie-rod
-    force a weighted sum of a trolley's two fy, the shaft torque the sum of every fx),
-    which fix a common scale but not each one's. The lags reach three of the slowest
-    correlation times.
+    are kept as they are; a hubbed wheel's rate error is one of ``input_parts``.
+
+    The parts of ``unseen`` ("i/side/axis": a wheel and axis with no sensor of its own,
+    its first guess that of the worst fitted wheel) are not fitted one by one: the
+    innovations see only sums of them. The fx parts (:data:`SHARED_AXES`) share one
+    weight per part (slow, fast): the shaft torque measures the sum of every fx, with only the loss torque
+    beside it. The others take, per axis and part, the largest stationary variance
+    identified on a wheel that has a sensor of its own: a tie-rod
+    force sees a trolley's two fy only in a weighted sum beside the relation's own
+    error, as large and with similar correlation times, which the autocovariances do
+    not tell apart (on class C a shared fy weight took that error into the unseen fy:
+    their sigma 130-240 N, errors 120-170 N, where the twin's fy was 7-17 N off). The
+    lags reach three of the slowest correlation times.
     """
     F, Q, R = model.F, model.Q, model.R
-    gm = [k for k, name in enumerate(states) if len(name.split("/")) == 4]
     groups: dict[str, list[int]] = {}
-    for k in gm:
-        i, side, axis, part = states[k].split("/")
-        key = f"unseen/{axis}/{part}" if f"{i}/{side}/{axis}" in unseen else states[k]
-        groups.setdefault(key, []).append(k)
+    copied: dict[int, str] = {}                       # state -> "axis/part" it takes
+    for k, name in enumerate(states):
+        if len(name.split("/")) != 4:
+            continue
+        i, side, axis, part = name.split("/")
+        if f"{i}/{side}/{axis}" not in unseen:
+            groups.setdefault(name, []).append(k)
+        elif axis in SHARED_AXES:
+            groups.setdefault(f"unseen/{axis}/{part}", []).append(k)
+        else:
+            copied[k] = f"{axis}/{part}"
+    gm = [k for members in groups.values() for k in members]
     phi = np.diag(F)[gm]
     q_floor = (1.0 - phi**2) * DISCREPANCY_FLOOR_N**2
     Q_fixed = Q.copy()
@@ -459,6 +517,12 @@ def _identify_noise(model: LinearModel, innovation: np.ndarray, states: list[str
     Q_new = Q_fixed.copy()
     for w, part in zip(theta, Q_parts):
         Q_new += w * part
+    stationary = np.diag(Q_new) / np.maximum(1.0 - np.diag(F) ** 2, 1e-300)
+    for k, kind in copied.items():                   # the worst identified wheel's variance
+        seen = [j for name, members in groups.items() if not name.startswith("unseen/")
+                and name.endswith("/" + kind) for j in members]
+        if seen:
+            Q_new[k, k] = float(stationary[seen].max()) * (1.0 - F[k, k] ** 2)
     R_new = R_fixed + np.diag(rho * np.diag(R))
     return Q_new, R_new
 
