@@ -315,3 +315,28 @@ def test_decaying_variance_equals_the_propagated_covariance(seed, radius):
         Dj = G @ Dj @ G.T
         np.testing.assert_allclose(out[J - j], base + np.einsum("ij,jk,ik->i", C, Dj, C),
                                    rtol=0, atol=n * (n + 1) / 2 * 1e-9)
+
+
+def test_a_stationary_solution_off_by_rounding_is_refined(monkeypatch):
+    """A solver's answer 1e-7 off the Riccati solution (what rounding leaves on an
+    ill-conditioned model) is refined by Newton steps to within the tolerance; one 10 %
+    off, beyond what two steps can mend, is refused."""
+    model, _ = gauss_markov_model()
+    exact = kalman.steady_state(model).P_prior
+    rng = np.random.default_rng(3)
+    solve = scipy.linalg.solve_discrete_are
+
+    def off_by(share):
+        E = rng.standard_normal(exact.shape) * share
+        return lambda *args: solve(*args) * (1.0 + 0.5 * (E + E.T))
+
+    given = off_by(1e-7)
+    start = given(model.F.T, model.H.T, model.Q, model.R)
+    monkeypatch.setattr(scipy.linalg, "solve_discrete_are", lambda *args: start)
+    refined = kalman.steady_state(model).P_prior
+    # to the Lyapunov solver's own precision on a random walk's unit eigenvalue
+    assert np.abs(refined - exact).max() <= 0.1 * np.abs(start - exact).max()
+    assert np.abs(refined - exact).max() <= 1e-8 * np.abs(exact).max()
+    monkeypatch.setattr(scipy.linalg, "solve_discrete_are", off_by(0.1))
+    with pytest.raises(kalman.InputError, match="no stationary solution"):
+        kalman.steady_state(model)

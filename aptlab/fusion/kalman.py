@@ -121,6 +121,26 @@ RICCATI_RTOL = 1e-9
 """Largest relative residual of a stationary solution in its Riccati equation [-]."""
 
 
+RICCATI_REFINEMENTS = 2
+"""Newton steps on a stationary solution whose residual exceeds :data:`RICCATI_RTOL`
+(the solver's own rounding on an ill-conditioned model: a covariance with a condition
+number of 2e7, 4 s of the nightly's sample run without the twin update, left 6.8e-9)."""
+
+
+def _riccati_gain(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray,
+                  P_prior: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The symmetrised prior covariance, its gain, its innovation covariance and its
+    relative residual in the filter Riccati equation."""
+    P_prior = 0.5 * (P_prior + P_prior.T)
+    S = H @ P_prior @ H.T + R
+    with warnings.catch_warnings():             # ill-conditioned S: the residual judges
+        warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+        K = scipy.linalg.solve(S, H @ P_prior, assume_a="sym").T
+    residual = float(np.abs(F @ (P_prior - K @ H @ P_prior) @ F.T + Q - P_prior).max()
+                     / max(np.abs(P_prior).max(), 1e-300))
+    return P_prior, K, S, residual
+
+
 def steady_state(model: LinearModel) -> SteadyState:
     r"""Stationary solution of the filter Riccati equation [3].
 
@@ -131,20 +151,27 @@ def steady_state(model: LinearModel) -> SteadyState:
     solver finds to :data:`RICCATI_RTOL` with non-negative variances (a marginal state
     the sensors hardly see: a random-walk bias behind a relation with coefficients of
     2e7, fitted on a twin at rest, gave a residual of 4e-3 and a variance of -6588),
-    instead of filtering with it.
+    instead of filtering with it. A solution that misses the tolerance by the solver's
+    rounding gets up to :data:`RICCATI_REFINEMENTS` Newton steps first (Kleinman: the
+    stationary covariance of the filter with the current gain, a discrete Lyapunov
+    equation).
     """
     F, H, Q, R = model.F, model.H, model.Q, model.R
     try:
         P_prior = scipy.linalg.solve_discrete_are(F.T, H.T, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise InputError(f"the filter model has no stationary solution ({exc})") from None
-    P_prior = 0.5 * (P_prior + P_prior.T)
-    S = H @ P_prior @ H.T + R
-    with warnings.catch_warnings():             # ill-conditioned S: the residual below judges
-        warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
-        K = scipy.linalg.solve(S, H @ P_prior, assume_a="sym").T
-    residual = float(np.abs(F @ (P_prior - K @ H @ P_prior) @ F.T + Q - P_prior).max()
-                     / max(np.abs(P_prior).max(), 1e-300))
+    P_prior, K, S, residual = _riccati_gain(F, H, Q, R, P_prior)
+    for _ in range(RICCATI_REFINEMENTS):
+        if residual <= RICCATI_RTOL:
+            break
+        # a Newton (Kleinman) step: the covariance the gain K really gives
+        A = F - F @ K @ H
+        P_next = scipy.linalg.solve_discrete_lyapunov(A, Q + F @ K @ R @ K.T @ F.T)
+        step = _riccati_gain(F, H, Q, R, P_next)
+        if not step[3] < residual:
+            break
+        P_prior, K, S, residual = step
     if not (residual <= RICCATI_RTOL and np.min(np.diag(P_prior)) >= 0.0):
         raise InputError(f"the filter model has no stationary solution to {RICCATI_RTOL:g} "
                          f"(Riccati residual {residual:.1e}, smallest variance "
