@@ -124,10 +124,12 @@ def test_trolleys_without_hub_transducers_meet_the_targets(runs, fused, trolley)
 
 @pytest.mark.xfail(reason="issue 5: rough road: the update matches this rig to 0.1-3 N, inside "
                           "the discrepancy model's 1 N floors: coverage 1.000 everywhere; class "
-                          "C + A: fz 0.971-1.000 (trolley 2 1.000/1.000), fy 0.79-1.00 (trolley 2 "
+                          "C + A: fz 0.985-1.000 (the update's errors there 0.03-1.4 of their "
+                          "sigmas), fy 0.79-1.00 (trolley 2 "
                           "0.79/0.80: its fy 47 N off where its twin is 8 N off, the tie rod's "
                           "slow relation error, real against twin, taken for side force; trolleys "
-                          "3, 4 1.000); seed 5 instead of 3: fz 0.76-1.00, fy 0.96-1.00 (see "
+                          "3, 4 1.000); seed 5 instead of 3: fz 0.79-1.00 (trolley 3: its spring 3.5 "
+                          "sigmas off), fy 0.96-1.00 (see "
                           "docs/fusion.md)", strict=False)
 @pytest.mark.parametrize("trolley", [2, 3, 4])
 def test_two_sigma_coverage_between_90_and_99_percent(runs, fused, trolley):
@@ -138,7 +140,7 @@ def test_two_sigma_coverage_between_90_and_99_percent(runs, fused, trolley):
 
 
 @pytest.mark.xfail(reason="issue 5: held-out NIS per measurement: rough road 0.977 (band "
-                          "0.992-1.008; channels 0.91-1.02); class C + A 1.008 (band 0.991-1.009) "
+                          "0.992-1.008; channels 0.91-1.02); class C + A 1.0088 (band 0.9910-1.0090) "
                           "but its channels 0.76-1.47 (hub fx 1.40-1.47, innovations' lag-1 up to "
                           "0.55) and with seed 5 instead of 3 0.944: not held (see docs/fusion.md)",
                    strict=False)

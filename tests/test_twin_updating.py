@@ -5,6 +5,7 @@ import numpy as np
 
 from aptlab.pipeline import PipelineConfig, run_twin, update_run_twin
 from aptlab.twin.scenario import scenario_from_dict, simulate_scenario
+from aptlab.twin.updating import score_covariance
 
 BASE = {
     "format_version": 1, "name": "update-test", "duration_s": 8.0, "seed": 5,
@@ -38,3 +39,36 @@ def test_a_stiffer_spring_on_a_random_road_is_found_and_the_others_left_alone():
     assert np.allclose(got, [1.0, 1.2, 1.0], rtol=0.01), got
     assert fit.stroke_rms_after_m < 0.05 * fit.stroke_rms_before_m
     assert all(0.0 < s < 0.05 for s in fit.log_sigma.values())
+
+
+def test_score_covariance_of_a_coloured_residual_matches_its_spread_over_draws():
+    """Two sensitivities over two wheels, residuals AR(1) with phi 0.98 (a 50 ms
+    correlation at 1 kHz), correlated 0.6 between the wheels: the covariance of J^T r
+    over 300 draws equals the mean of score_covariance to the draws' sampling error
+    (8 %, one standard error), and is about (1 + phi) / (1 - phi) = 99 times the white formula's."""
+    rng = np.random.default_rng(4)
+    n, dt, phi = 3000, 1e-3, 0.98
+    t = np.arange(n) * dt
+    J = np.vstack([np.column_stack([np.sin(2 * np.pi * 1.1 * t), np.cos(2 * np.pi * 0.7 * t)])] * 2)
+    scores, estimates = [], []
+    for _ in range(300):
+        e = rng.standard_normal((n, 2)) @ np.linalg.cholesky([[1.0, 0.6], [0.6, 1.0]]).T
+        v = np.empty((n, 2))
+        v[0] = e[0] / np.sqrt(1 - phi**2)
+        for k in range(1, n):
+            v[k] = phi * v[k - 1] + e[k]
+        r = np.concatenate([v[:, 0], v[:, 1]])
+        scores.append(J.T @ r)
+        estimates.append(score_covariance(J, r, [n, n], dt))
+    spread, mean = np.cov(np.array(scores).T), np.mean(estimates, axis=0)
+    assert np.allclose(np.diag(mean) / np.diag(spread), 1.0, atol=0.16), (mean, spread)
+    white = np.var(r) * J.T @ J
+    assert np.all(np.diag(mean) / np.diag(white) > 20.0)
+
+
+def test_score_covariance_of_a_white_residual_is_the_white_formula():
+    rng = np.random.default_rng(8)
+    J = rng.standard_normal((4000, 3))
+    r = rng.normal(0.0, 2.0, 4000)
+    M = score_covariance(J, r, [2000, 2000], 1e-3, max_lag_s=0.05)
+    assert np.allclose(np.diag(M) / np.diag(4.0 * J.T @ J), 1.0, atol=0.1), np.diag(M) / np.diag(4.0 * J.T @ J)

@@ -39,7 +39,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from aptlab.align import align_by_angle, on_time_base
-from aptlab.noise import correlation_time_s, noise_variance
+from aptlab.noise import noise_variance
 from aptlab.runlog import SHAFT_STATE, SIDES, RunLog, suspension_topic
 from aptlab.twin.sim import TrolleyVariation
 
@@ -133,6 +133,11 @@ class _Strokes:
         _, tw = align_by_angle(self.measured, modelled, topics)
         return {n: tw[n]["stroke_m"][self.keep] for n in topics}
 
+    def lengths(self, i: int) -> list[int]:
+        """The samples of each of trolley i's wheels in :meth:`response` (its finite
+        measurements), in order."""
+        return [int(np.isfinite(self.values[n]).sum()) for n in self.names[i]]
+
     def residual(self, i: int, twin: dict[str, np.ndarray]) -> np.ndarray:
         """Measured less twin stroke of trolley i, both wheels, each less its mean [m]."""
         parts = []
@@ -150,6 +155,50 @@ class _Strokes:
             x = twin[n][ok]
             parts.append(x - x.mean())
         return np.concatenate(parts)
+
+
+SCORE_MAX_LAG_S = 2.0
+"""Longest lag of the residual's autocovariance in :func:`score_covariance` [s]: the
+chassis heave near 1 Hz, its damping ratio 0.2-0.3, has decayed to a few per cent."""
+
+
+def score_covariance(J: np.ndarray, r: np.ndarray, lengths: Sequence[int], dt: float,
+                     max_lag_s: float = SCORE_MAX_LAG_S) -> np.ndarray:
+    r"""Covariance (p, p) of the score :math:`J^T r` when the residual is coloured.
+
+    For an output-error fit whose residual :math:`v` is not white, the least-squares
+    estimate's covariance is the sandwich :math:`A^{-1} (J^T \Sigma_v J) A^{-1}` [1,
+    sec 9.3], with :math:`J^T \Sigma_v J = \sum_{w, u} \sum_\tau R_{wu}(\tau)
+    \sum_t \psi_w(t) \psi_u(t + \tau)^T`, :math:`\psi_w` the sensitivities of wheel
+    w, :math:`R_{wu}` the residuals' (cross-)autocovariances, taken to ``max_lag_s``
+    under a Bartlett window (Newey & West, Econometrica 55 (1987) 703-708, which keeps
+    the estimate positive semidefinite). ``J`` (n, p) and ``r`` (n,) hold the wheels one
+    after the other, ``lengths`` samples each; wheels of unequal length (a gap in one)
+    are taken as uncorrelated with each other. For a white residual it is
+    :math:`\sigma^2 J^T J`.
+    """
+    edges = np.cumsum([0, *lengths])
+    parts = [(J[a:b], r[a:b]) for a, b in zip(edges[:-1], edges[1:])]
+    p = J.shape[1]
+    M = np.zeros((p, p))
+    for w, (Jw, rw) in enumerate(parts):
+        for u, (Ju, ru) in enumerate(parts):
+            if len(rw) != len(ru) or (u != w and len(rw) == 0):
+                continue
+            n = len(rw)
+            L = int(min(max_lag_s / dt, n - 1))
+            nfft = 1 << int(np.ceil(np.log2(2 * n)))
+            # c[tau] = sum_t x(t) y(t + tau), lags -L..L
+            def corr(x, y):
+                c = np.fft.irfft(np.conj(np.fft.rfft(x, nfft)) * np.fft.rfft(y, nfft), nfft)
+                return np.concatenate([c[nfft - L:], c[:L + 1]])
+            lags = np.arange(-L, L + 1)
+            weight = (1.0 - np.abs(lags) / (L + 1)) * corr(rw, ru) / n
+            for a in range(p):
+                for b in range(p):
+                    # sum over tau of R_wu(tau) sum_t psi_w,a(t) psi_u,b(t + tau)
+                    M[a, b] += float(weight @ corr(Jw[:, a], Ju[:, b]))
+    return 0.5 * (M + M.T)
 
 
 def _jacobian(strokes: _Strokes, simulate: Simulate, theta: np.ndarray, window_s: float,
@@ -179,10 +228,10 @@ def update_twin(measured: RunLog, n_trolleys: int, simulate: Simulate, *,
     the nominal twin already explains to within :data:`CONSISTENT` times the noise are
     left nominal (``consistent``): a run of a healthy machine costs no twin run at all.
 
-    The standard deviations are those of the linearised least-squares fit with the
-    residual's variance and its effective number of independent samples (the number
-    of correlation times it spans [1, sec 9.3]): a residual that is model error, not
-    noise, is worth far fewer samples than it has.
+    The standard deviations are those of the linearised least-squares fit whose
+    residual is coloured (:func:`score_covariance`): a residual that is model error,
+    not noise (the response to a road the twin does not know), is worth far fewer
+    samples than it has.
     """
     trolleys = [i for i in range(1, n_trolleys + 1)
                 if any(suspension_topic(i, s) in measured.topics for s in SIDES)]
@@ -247,10 +296,11 @@ def update_twin(measured: RunLog, n_trolleys: int, simulate: Simulate, *,
     fits = []
     for k, i in enumerate(trolleys):
         n = len(residuals[k])
-        n_eff = min(n, max(n * dt / (2.0 * correlation_time_s(residuals[k], dt)), n_p + 1.0))
         sigma2 = max(best_rss[k] / n, 1e-18)
-        A = J[k].T @ J[k] * (n_eff / n) / sigma2 + np.eye(n_p) / PRIOR_LOG_SIGMA**2
-        cov = np.linalg.inv(A)
+        A = J[k].T @ J[k] / sigma2 + np.eye(n_p) / PRIOR_LOG_SIGMA**2
+        A_inv = np.linalg.inv(A)
+        M = score_covariance(J[k], residuals[k], strokes.lengths(i), dt)
+        cov = A_inv @ (M / sigma2**2 + np.eye(n_p) / PRIOR_LOG_SIGMA**2) @ A_inv
         fits.append(TrolleyFit(i, {p: float(math.exp(best[k, j])) for j, p in enumerate(PARAMETERS)},
                                {p: float(math.sqrt(cov[j, j])) for j, p in enumerate(PARAMETERS)},
                                float(np.sqrt(np.mean(r0[k] ** 2))), float(np.sqrt(best_rss[k] / n)), n))
