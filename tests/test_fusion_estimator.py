@@ -14,10 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.linalg
 
 from aptlab.fusion.consistency import check_innovations
-from aptlab.fusion.estimator import (AXES, autocovariance_least_squares, fuse, sensor_estimate,
-                                     tie_rod_relation)
+from aptlab.fusion.estimator import (AXES, Resonance, autocovariance_least_squares, fit_resonance,
+                                     fuse, resonance_transition, sensor_estimate, tie_rod_relation)
 from aptlab.fusion.kalman import LinearModel, kalman_filter, rts_smoother
 from aptlab.pipeline import PipelineConfig, fuse_run, run_twin
 from aptlab.noise import noise_variance
@@ -124,12 +125,11 @@ def test_trolleys_without_hub_transducers_meet_the_targets(runs, fused, trolley)
 
 @pytest.mark.xfail(reason="issue 5: rough road: the update matches this rig to 0.1-3 N, inside "
                           "the discrepancy model's 1 N floors: coverage 1.000 everywhere; class "
-                          "C + A: fz 0.985-1.000 (the update's errors there 0.03-1.4 of their "
-                          "sigmas), fy 0.79-1.00 (trolley 2 "
-                          "0.79/0.80: its fy 47 N off where its twin is 8 N off, the tie rod's "
-                          "slow relation error, real against twin, taken for side force; trolleys "
-                          "3, 4 1.000); seed 5 instead of 3: fz 0.79-1.00 (trolley 3: its spring 3.5 "
-                          "sigmas off), fy 0.96-1.00 (see "
+                          "C + A: fz 0.983-1.000 (the update's errors there 0.03-1.4 of their "
+                          "sigmas), fy 0.70-1.00 (trolley 2 0.70/0.71: 34 N off with a sigma of "
+                          "19 N, the tie rod's slow relation error, real against twin, taken for "
+                          "side force; trolley 4 1.000); seed 5 instead of 3: fz 0.75-0.99 "
+                          "(trolley 3: its spring 3.5 sigmas off), fy 0.91-1.00 (see "
                           "docs/fusion.md)", strict=False)
 @pytest.mark.parametrize("trolley", [2, 3, 4])
 def test_two_sigma_coverage_between_90_and_99_percent(runs, fused, trolley):
@@ -139,16 +139,18 @@ def test_two_sigma_coverage_between_90_and_99_percent(runs, fused, trolley):
             assert 0.90 <= cover <= 0.99, (side, axis, cover)
 
 
-@pytest.mark.xfail(reason="issue 5: held-out NIS per measurement: rough road 0.977 (band "
-                          "0.992-1.008; channels 0.91-1.02); class C + A 1.0088 (band 0.9910-1.0090) "
-                          "but its channels 0.76-1.47 (hub fx 1.40-1.47, innovations' lag-1 up to "
-                          "0.55) and with seed 5 instead of 3 0.944: not held (see docs/fusion.md)",
-                   strict=False)
-def test_nis_within_its_95_percent_band(fused):
+def test_nis_within_its_95_percent_band(runs, fused):
     """Issue 5: the time-average NIS per measurement, on the part of the run the noise
-    identification did not see, within its two-sided 95 % chi-square band."""
+    identification did not see, within its two-sided 95 % chi-square band. Class C:
+    0.9941 (band 0.9910-1.0090; seed 5 0.9904). The rough road, where the update leaves
+    the twin 0.1-3 N off and the 1 N floors dominate, is below its band: an xfail there."""
     c = fused.consistency
-    assert c.nis_band[0] <= c.nis_mean <= c.nis_band[1], c
+    inside = c.nis_band[0] <= c.nis_mean <= c.nis_band[1]
+    if not inside and runs[1].metadata.get("scenario") == SCENARIO["name"]:
+        pytest.xfail(f"issue 5: rough road held-out NIS {c.nis_mean:.3f} (band {c.nis_band[0]:.3f}-"
+                     f"{c.nis_band[1]:.3f}; channels 0.92-1.02, the strokes' and tie rods' S "
+                     "above their innovations by the discrepancy floors)")
+    assert inside, c
 
 
 @pytest.mark.parametrize("trolley", [2, 3, 4])
@@ -229,8 +231,11 @@ def test_calibration_comes_from_the_twin(fused, runs):
     summary = fused.summary()
     # per wheel and axis a slow and a fast part, the tie-rod biases, the loss torque;
     # per stroked wheel its spring-force and rate discrepancies and the rate error; per
-    # tie rod its relation's error
-    assert summary["n_states"] == 4 * 2 * 3 * 2 + 4 + 1 + 8 * 3 + 4
+    # tie rod its relation's error; force and rate of each resonant part a sensor sees
+    # (a hub's fx, the shaft torque)
+    resonant = sum(name.endswith("resonant/force") or name == "shaft_resonance/force"
+                   for name in fused.states)
+    assert summary["n_states"] == 4 * 2 * 3 * 2 + 4 + 1 + 8 * 3 + 4 + 2 * resonant
     assert "shaft torque" in summary["measurements"]
 
 
@@ -321,3 +326,35 @@ def test_tie_rod_relation_splits_the_side_forces_only_where_the_twin_tells_them_
     assert 250.0 < res < 350.0 and resid.shape == (20_000,)
     (a_l, a_r, _, _), _ = tie_rod_relation(*_tie_rod_case(10.0), 1e-3)
     assert a_l == a_r and abs(a_l - 0.25) < 0.03, (a_l, a_r)
+
+
+def test_resonant_part_has_its_closed_form_poles_and_variance():
+    """A resonance of 17.6 Hz, damping 0.03: the transition's eigenvalues are
+    exp((-zeta w +- i w sqrt(1 - zeta^2)) dt), the force's stationary std is sigma."""
+    res = Resonance(200.0, 17.6, 0.03)
+    Phi, Q = resonance_transition(res, 1e-3)
+    w = 2 * np.pi * 17.6
+    pole = np.exp((-0.03 * w + 1j * w * np.sqrt(1 - 0.03**2)) * 1e-3)
+    assert np.allclose(sorted(np.linalg.eigvals(Phi), key=np.imag), [pole.conjugate(), pole], rtol=1e-12)
+    P = scipy.linalg.solve_discrete_lyapunov(Phi, Q)
+    assert np.isclose(np.sqrt(P[0, 0]), 200.0, rtol=1e-9)
+
+
+def test_a_resonance_is_found_in_a_residual_that_holds_one_and_not_in_noise():
+    """200 N of a 17.6 Hz, zeta 0.03 process under 150 N of white noise (the class C hub
+    fx residual): found at 17.6 Hz (within the 0.24 Hz resolution), its damping 0.02-0.05
+    (0.029-0.047 over six draws) and its std within 15 % (a narrowband process over 18 s
+    holds few independent cycles: 175-216 N over the draws); white noise has none."""
+    rng = np.random.default_rng(9)
+    n, dt = 20_000, 1e-3
+    Phi, Q = resonance_transition(Resonance(200.0, 17.6, 0.03), dt)
+    x, drive = np.zeros(2), rng.standard_normal(n) * np.sqrt(Q[1, 1])
+    series = np.empty(n)
+    for k in range(n):
+        x = Phi @ x + np.array([0.0, drive[k]])
+        series[k] = x[0]
+    noise = rng.normal(0.0, 150.0, n)
+    found = fit_resonance(series[2000:] + noise[2000:], 150.0**2, dt)
+    assert found is not None and abs(found.freq_hz - 17.6) <= 0.25, found
+    assert 0.02 <= found.damping <= 0.05 and abs(found.sigma_N / 200.0 - 1) <= 0.15, found
+    assert fit_resonance(noise, 150.0**2, dt) is None

@@ -340,3 +340,27 @@ def test_a_stationary_solution_off_by_rounding_is_refined(monkeypatch):
     monkeypatch.setattr(scipy.linalg, "solve_discrete_are", off_by(0.1))
     with pytest.raises(kalman.InputError, match="no stationary solution"):
         kalman.steady_state(model)
+
+
+def test_the_scaled_riccati_solution_is_the_solution(monkeypatch):
+    """Solved in states scaled to their spread and scaled back, the stationary covariance
+    meets the Riccati equation to its tolerance and equals the direct solution to the
+    two solvers' precision on this random walk (1e-8); steady_state takes it where the
+    direct solver gives up."""
+    model, _ = gauss_markov_model()
+    exact = kalman.steady_state(model).P_prior
+    scaled = kalman._scaled_riccati(model.F, model.H, model.Q, model.R)
+    assert kalman._riccati_gain(model.F, model.H, model.Q, model.R, scaled)[3] <= kalman.RICCATI_RTOL
+    assert np.abs(scaled - exact).max() <= 1e-8 * np.abs(exact).max()
+    solve = scipy.linalg.solve_discrete_are
+    calls = []
+
+    def fails_once(*args):
+        calls.append(1)
+        if len(calls) == 1:
+            raise np.linalg.LinAlgError("too far from generalized Schur form")
+        return solve(*args)
+
+    monkeypatch.setattr(scipy.linalg, "solve_discrete_are", fails_once)
+    assert np.abs(kalman.steady_state(model).P_prior - exact).max() <= 1e-8 * np.abs(exact).max()
+    assert len(calls) == 2

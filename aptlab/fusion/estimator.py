@@ -249,12 +249,24 @@ class GaussMarkov:
 
 
 @dataclass(frozen=True)
+class Resonance:
+    r"""A lightly damped second-order process: stationary std [N], natural frequency [Hz]
+    and damping ratio [-], :math:`\ddot x + 2 \zeta \omega \dot x + \omega^2 x = w`."""
+
+    sigma_N: float
+    freq_hz: float
+    damping: float
+
+
+@dataclass(frozen=True)
 class DiscrepancyModel:
-    """The twin's error per wheel ("i/side") and axis: a slow and a fast Gauss-Markov part."""
+    """The twin's error per wheel ("i/side") and axis: a slow and a fast Gauss-Markov part,
+    and for fx of a wheel whose hub shows one (or, unseen, the worst such) a resonant part."""
 
     slow: dict[str, GaussMarkov]
     fast: dict[str, GaussMarkov]
     source: dict[str, str]           # which residual each was fitted on
+    resonant: dict[str, Resonance] = field(default_factory=dict)     # "i/side/fx_N" ->
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -282,17 +294,88 @@ def fit_gauss_markov(r: np.ndarray, noise_var: float, dt: float) -> tuple[GaussM
             GaussMarkov(max(float(np.sqrt(hi_var)), 1.0), max(correlation_time_s(hi, dt), 2 * dt)))
 
 
+TWIN_SETTLE_S = 2.0
+"""The twin's start, which the resonance search and the noise identification leave out
+[s]: the twin and the rig settle onto their tyres differently (on class C the hub fx
+residual reaches 7.8 kN in the first 0.5 s, against 220 N RMS after it), as the twin
+update leaves out the same."""
+RESONANCE_SEARCH_HZ = (3.0, 100.0)
+"""Band searched for a resonant fx discrepancy [Hz]: above the slow part, below where a
+hub's noise dominates the residual."""
+RESONANCE_SHARE = 0.5
+"""Share of the fast residual's variance above the sensor's noise [-] that a spectral
+peak must hold to be a resonant part of its own."""
+
+
+def fit_resonance(r: np.ndarray, noise_var: float, dt: float) -> Resonance | None:
+    r"""The resonant part of a residual's fast content, if one peak holds most of it.
+
+    The peak of the Welch spectrum of ``r`` (less its part below :data:`SLOW_CUTOFF_HZ`)
+    within :data:`RESONANCE_SEARCH_HZ`; its variance that of the band :math:`f_0 (1 \pm
+    0.25)` less the white noise ``noise_var`` [unit^2] there; its damping ratio from that
+    area and the peak's height, :math:`\zeta = \sigma^2 / (\pi f_0 S_{peak})` (the area
+    of a lightly damped mode's spectrum is its peak times :math:`\pi/2` its half-power
+    bandwidth :math:`2 \zeta f_0`: Clough & Penzien, "Dynamics of Structures", 2nd ed.
+    1993, sec 3-7), the peak averaged over three bins (the half-power width itself, a few
+    bins of an 8-segment spectrum, scattered 0.014-0.051 for a true 0.03). None
+    unless that variance is at least :data:`RESONANCE_SHARE` of the fast part's above
+    the noise, and more than the noise's own variance in the band (on class C the
+    wheel-spin mode on the tyre's relaxed slip: 17.6 Hz, zeta 0.03, 160-230 N of the fx
+    discrepancy's 166-238 N; the hub's noise holds 20 N in that band).
+    """
+    r = r[np.isfinite(r)][:STATISTICS_SAMPLES]
+    fs = 1.0 / dt
+    nperseg = min(len(r), 4096)
+    if nperseg < 256:
+        return None
+    b, a = signal.butter(2, SLOW_CUTOFF_HZ * 2 * dt)
+    hi = r - signal.filtfilt(b, a, r - r.mean()) - r.mean()
+    f, P = signal.welch(hi, fs=fs, nperseg=nperseg)
+    search = (f >= RESONANCE_SEARCH_HZ[0]) & (f <= min(RESONANCE_SEARCH_HZ[1], 0.4 * fs))
+    if not search.any():
+        return None
+    k = int(np.flatnonzero(search)[np.argmax(P[search])])
+    f0, df = float(f[k]), float(f[1] - f[0])
+    band = (f >= 0.75 * f0) & (f <= 1.25 * f0)
+    noise_density = noise_var / (fs / 2.0)
+    band_var = float(np.sum(P[band] - noise_density) * df)
+    above_noise = float(np.var(hi)) - noise_var
+    band_noise = noise_density * 0.5 * f0            # the noise's own share of the band
+    if band_var <= max(RESONANCE_SHARE * above_noise, band_noise, DISCREPANCY_FLOOR_N**2):
+        return None
+    peak = float(np.mean(P[max(k - 1, 0):k + 2])) - noise_density
+    zeta = float(np.clip(band_var / (np.pi * f0 * max(peak, 1e-300)), 0.005, 0.5))
+    return Resonance(float(np.sqrt(band_var)), f0, zeta)
+
+
+def resonance_transition(res: Resonance, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    r"""Transition (2, 2) over ``dt`` [s] of a resonant part's force and rate, and its
+    process noise (2, 2): the rate driven by white noise held over the step, scaled so
+    that the force's stationary standard deviation is ``sigma_N``."""
+    w = 2.0 * np.pi * res.freq_hz
+    Phi = scipy.linalg.expm(np.array([[0.0, 1.0], [-w * w, -2.0 * res.damping * w]]) * dt)
+    unit = np.diag([0.0, 1.0])
+    var = scipy.linalg.solve_discrete_lyapunov(Phi, unit)[0, 0]
+    return Phi, unit * res.sigma_N**2 / var
+
+
 def discrepancy_model(residuals: dict[str, tuple[np.ndarray, float, str]], keys: list[str],
                       dt: float) -> DiscrepancyModel:
     """Per wheel and axis ("i/side/axis"), the Gauss-Markov parts fitted on the best
     residual that wheel has (its hub, else its stroke or tie rod), else the largest
     fitted on any wheel for that axis: a wheel with no sensor of its own is assumed to
     be as wrong in the twin as the worst one that has."""
-    slow, fast, source = {}, {}, {}
+    slow, fast, source, resonant = {}, {}, {}, {}
     for key, (r, nv, where) in residuals.items():
         if np.isfinite(r).sum() > 1000:
             slow[key], fast[key] = fit_gauss_markov(r, nv, dt)
             source[key] = where
+            settled = r[int(TWIN_SETTLE_S / dt):] if len(r) * dt > 3 * TWIN_SETTLE_S else r
+            found = fit_resonance(settled, nv, dt) if key.endswith("/fx_N") and where == "hub" else None
+            if found is not None:                     # the fast part is what it leaves
+                resonant[key] = found
+                rest = max(fast[key].sigma_N**2 - found.sigma_N**2, DISCREPANCY_FLOOR_N**2)
+                fast[key] = GaussMarkov(float(np.sqrt(rest)), fast[key].tau_s)
     for key in keys:
         if key in slow:
             continue
@@ -302,9 +385,12 @@ def discrepancy_model(residuals: dict[str, tuple[np.ndarray, float, str]], keys:
             slow[key] = max((slow[k] for k in same), key=lambda g: g.sigma_N)
             fast[key] = max((fast[k] for k in same), key=lambda g: g.sigma_N)
             source[key] = "worst fitted wheel"
+            peaks = [resonant[k] for k in same if k in resonant]
+            if peaks:
+                resonant[key] = max(peaks, key=lambda g: g.sigma_N)
         else:
             slow[key], fast[key], source[key] = GaussMarkov(3e3, 2.0), GaussMarkov(1e3, 0.02), "prior"
-    return DiscrepancyModel(slow, fast, source)
+    return DiscrepancyModel(slow, fast, source, resonant)
 
 
 @dataclass
@@ -629,8 +715,11 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
 
     def total(i, s, a) -> dict[str, float]:
         """The wheel's whole discrepancy on axis a: for fz of a stroked wheel also the
-        force of the suspension's rate errors, which its strokes do not show."""
+        force of the suspension's rate errors, which its strokes do not show; for fx its
+        resonant part where it has one."""
         extra = {f"{i}/{s}/rate_error": 1.0} if a == "fz_N" and (i, s) in stroked else {}
+        if f"{i}/{s}/{a}/resonant/force" in index:
+            extra[f"{i}/{s}/{a}/resonant/force"] = 1.0
         return {**both(i, s, a), **extra}
 
     for i, s in wheels:
@@ -723,11 +812,44 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
         rvar.append(max(noise_variance(torque) + cal.shaft_residual_Nm**2, 1.0))
         rlow.append(max(noise_variance(torque), 1.0))
         labels.append("shaft torque")
+        z_shaft = zs[-1]
+        settled = z_shaft[int(TWIN_SETTLE_S / dt):] if len(z_shaft) * dt > 3 * TWIN_SETTLE_S else z_shaft
+        shaft_resonance = fit_resonance(settled, rlow[-1], dt)
+    else:
+        shaft_resonance = None
 
     if not rows:
         raise InputError("fusion found no measurement to use")
     disc = discrepancy_model(residuals, [f"{i}/{s}/{a}" for i, s in wheels for a in AXES], dt)
     del residuals                                    # from here on only z
+    # a resonant fx part (force and rate) per wheel whose hub shows one: in its hub's fx
+    # and in its fx, not in the shaft torque (the trolley's inertia takes a wheel-spin
+    # force at 17 Hz: on class C the shaft residual holds 0.3 kN m there, not the 5 kN m
+    # the wheels' 160-230 N would make at the arm). A wheel without a hub takes the worst
+    # one's as variance of its fx alone: nothing sees it, and as states the unobservable
+    # lightly damped modes left the Riccati solver's Schur reordering ill-conditioned
+    resonant_unseen = {}
+    for i, s in wheels:
+        key = f"{i}/{s}/fx_N"
+        if key not in disc.resonant:
+            continue
+        if f"hub {i}/{s} fx_N" not in labels:
+            resonant_unseen[key] = disc.resonant[key]
+            continue
+        for part in ("force", "rate"):
+            index[f"{key}/resonant/{part}"] = len(states)
+            states.append(f"{key}/resonant/{part}")
+        rows = [np.pad(h, (0, len(states) - len(h))) for h in rows]
+        rows[labels.index(f"hub {i}/{s} fx_N")][index[f"{key}/resonant/force"]] = 1.0
+    # what of the wheels' resonant fx reaches the shaft (on class C 0.3 kN m at 15-20 Hz,
+    # 80 % of the shaft residual): a resonant part of the shaft torque's own
+    if shaft_resonance is not None:
+        for part in ("force", "rate"):
+            index[f"shaft_resonance/{part}"] = len(states)
+            states.append(f"shaft_resonance/{part}")
+        rows = [np.pad(h, (0, len(states) - len(h))) for h in rows]
+        rows[labels.index("shaft torque")][index["shaft_resonance/force"]] = 1.0
+    nx = len(states)
 
     F = np.eye(nx)
     Q = np.zeros((nx, nx))
@@ -745,7 +867,8 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
             phi = np.exp(-dt / gm.tau_s)
             F[k, k] = phi
             Q[k, k] = gm.sigma_N**2 * (1 - phi**2)
-        elif parts[-1] in ("stroke", "stroke_rate", "tie_rod_error"):
+        elif parts[-1] in ("stroke", "stroke_rate", "tie_rod_error") or len(parts) == 5 \
+                or parts[0] == "shaft_resonance":
             continue                                    # below
         else:
             Q[k, k] = (100.0**2) * dt / 3600.0         # loss torque: ~100 N m an hour
@@ -757,6 +880,17 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
             guess[k, k] = Q[k, k]
             floor[k, k] = DISCREPANCY_FLOOR_N**2 * (1 - F[k, k] ** 2)
             input_parts.append((guess, floor))
+    resonances = [(f"{key}/resonant", res) for key, res in disc.resonant.items()
+                  if key not in resonant_unseen]
+    if shaft_resonance is not None:
+        resonances.append(("shaft_resonance", shaft_resonance))
+    for name, res in resonances:                     # each seen by its sensor: identified
+        pr = [index[f"{name}/force"], index[f"{name}/rate"]]
+        F[np.ix_(pr, pr)], block = resonance_transition(res, dt)
+        guess = np.zeros((nx, nx))
+        guess[np.ix_(pr, pr)] = block
+        Q += guess
+        input_parts.append((guess, guess * (DISCREPANCY_FLOOR_N / res.sigma_N) ** 2))
     for i in tie_error:
         k = index[f"{i}/tie_rod_error"]
         phi = np.exp(-dt / cal.tie_rod_tau_s[i])
@@ -803,9 +937,14 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
     n_id = min(len(z) // 2, IDENTIFICATION_SAMPLES)
     R_prior = R
     identified = False
+    # the twin's start is left out where the window keeps enough without it: the twin and
+    # the rig settle onto their tyres differently, and the identification would take
+    # that transient for noise (class C: held-out NIS 0.938 with it, 1.002 without)
+    settle = int(TWIN_SETTLE_S / dt)
+    settle = settle if n_id - settle >= IDENTIFICATION_MIN_SAMPLES else 0
     if n_id >= IDENTIFICATION_MIN_SAMPLES:
         unseen = frozenset(k for k, where in disc.source.items() if where in ("worst fitted wheel", "prior"))
-        Q_id, R_id = _identify_noise(model, res.innovation[:n_id], states, np.array(rlow), dt,
+        Q_id, R_id = _identify_noise(model, res.innovation[settle:n_id], states, np.array(rlow), dt,
                                      input_parts, unseen)
         found = LinearModel(F, H, Q_id, R_id)
         if _identified_model_ok(found, model):
@@ -829,6 +968,9 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
     # place: an hour's estimate costs no more than the smoother's outputs
     y = np.ascontiguousarray(y.T)
     var = np.ascontiguousarray(var.T)
+    for r, (i, s) in enumerate(wheels):              # the resonances nothing sees
+        if f"{i}/{s}/fx_N" in resonant_unseen:
+            var[r * len(AXES) + AXES.index("fx_N")] += resonant_unseen[f"{i}/{s}/fx_N"].sigma_N ** 2
     np.sqrt(np.maximum(var, 0.0, out=var), out=var)
     est = RunLog(facility=facility, metadata=dict(measured.metadata))
     for r, (i, s) in enumerate(wheels):

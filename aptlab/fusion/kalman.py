@@ -141,6 +141,34 @@ def _riccati_gain(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray,
     return P_prior, K, S, residual
 
 
+RANDOM_WALK_SCALE_STEPS = 1e4
+"""Steps over which a random walk's spread sets its scale in :func:`_scaled_riccati` [-]."""
+
+
+def _scaled_riccati(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """The stationary prior covariance solved in states scaled to their own spread.
+
+    Each state is divided by its open-loop standard deviation (a random walk's after
+    :data:`RANDOM_WALK_SCALE_STEPS`), the Riccati equation solved for the scaled states
+    and the solution scaled back. For models whose states differ in scale by 1e10 (a
+    resonance's force beside a bias's random walk): the solver's Schur reordering fails
+    on them as they are (class C with two hubs' resonant fx parts: "too far from
+    generalized Schur form") and succeeds on the scaled pencil.
+    """
+    leaky = F.copy()
+    walks = np.isclose(np.diag(F), 1.0) & (np.abs(F - np.diag(np.diag(F))).sum(axis=1) == 0.0)
+    leaky[walks, walks] = 1.0 - 1.0 / RANDOM_WALK_SCALE_STEPS
+    try:
+        spread = np.sqrt(np.maximum(np.diag(scipy.linalg.solve_discrete_lyapunov(leaky, Q)), 0.0))
+        d = np.maximum(spread, 1e-12 * max(spread.max(), 1e-300))
+        Di = 1.0 / d
+        P = scipy.linalg.solve_discrete_are((Di[:, None] * F * d).T, (H * d).T,
+                                            Di[:, None] * Q * Di, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise InputError(f"the filter model has no stationary solution ({exc})") from None
+    return d[:, None] * P * d
+
+
 def steady_state(model: LinearModel) -> SteadyState:
     r"""Stationary solution of the filter Riccati equation [3].
 
@@ -159,8 +187,8 @@ def steady_state(model: LinearModel) -> SteadyState:
     F, H, Q, R = model.F, model.H, model.Q, model.R
     try:
         P_prior = scipy.linalg.solve_discrete_are(F.T, H.T, Q, R)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise InputError(f"the filter model has no stationary solution ({exc})") from None
+    except (np.linalg.LinAlgError, ValueError):
+        P_prior = _scaled_riccati(F, H, Q, R)
     P_prior, K, S, residual = _riccati_gain(F, H, Q, R, P_prior)
     for _ in range(RICCATI_REFINEMENTS):
         if residual <= RICCATI_RTOL:
