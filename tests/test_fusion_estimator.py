@@ -125,12 +125,11 @@ def test_trolleys_without_hub_transducers_meet_the_targets(runs, fused, trolley)
 
 @pytest.mark.xfail(reason="issue 5: rough road: the update matches this rig to 0.1-3 N, inside "
                           "the discrepancy model's 1 N floors: coverage 1.000 everywhere; class "
-                          "C + A: fz 0.983-1.000 (the update's errors there 0.03-1.4 of their "
-                          "sigmas), fy 0.70-1.00 (trolley 2 0.70/0.71: 34 N off with a sigma of "
-                          "19 N, the tie rod's slow relation error, real against twin, taken for "
-                          "side force; trolley 4 1.000); seed 5 instead of 3: fz 0.75-0.99 "
-                          "(trolley 3: its spring 3.5 sigmas off), fy 0.91-1.00 (see "
-                          "docs/fusion.md)", strict=False)
+                          "C + A: fz 0.985-1.000 (the update's errors there 0.03-1.4 of their "
+                          "sigmas), fy 0.34-1.00 (trolley 2 0.34: the side force's wheel-hop "
+                          "part, 7.6 N, identified at its 1 N floor on the 3 s the window holds; "
+                          "trolleys 3-4 1.000); seeds 6-11: 16 of 36 fz and 2 of 36 fy cells in "
+                          "band, pooled 0.935 and 0.72 (see docs/fusion.md)", strict=False)
 @pytest.mark.parametrize("trolley", [2, 3, 4])
 def test_two_sigma_coverage_between_90_and_99_percent(runs, fused, trolley):
     for side in SIDES:
@@ -142,7 +141,8 @@ def test_two_sigma_coverage_between_90_and_99_percent(runs, fused, trolley):
 def test_nis_within_its_95_percent_band(runs, fused):
     """Issue 5: the time-average NIS per measurement, on the part of the run the noise
     identification did not see, within its two-sided 95 % chi-square band. Class C:
-    0.9941 (band 0.9910-1.0090; seed 5 0.9904). The rough road, where the update leaves
+    0.9989 (band 0.9910-1.0090; seed 5 1.024, seeds 6-11 0.982-1.006, three of six in
+    band). The rough road, where the update leaves
     the twin 0.1-3 N off and the 1 N floors dominate, is below its band: an xfail there."""
     c = fused.consistency
     inside = c.nis_band[0] <= c.nis_mean <= c.nis_band[1]
@@ -159,8 +159,9 @@ def test_side_forces_seen_only_through_the_tie_rods_within_one_percent(runs, fus
     not even apart: :func:`tie_rod_relation` keeps their sum) beside that relation's own
     error: fused fy within 1 % of its RMS. It was 1.6-2.3 % (120-170 N) on class C while
     the tie-rod coefficients were fitted apart on a twin that moved both wheels alike
-    and the identification scaled these wheels' fy on the tie rods alone; now 0.2-0.6 %
-    (seed 5 0.6-0.8 %)."""
+    and the identification scaled these wheels' fy on the tie rods alone; 0.2-0.6 %
+    (seed 5 0.6-0.8 %) while the relation left out the strokes, whose error the filter
+    took for side force; with them 0.10-0.22 %, the twin's own error (seed 5 0.26-0.52 %)."""
     for side in SIDES:
         est, _, _, rms = errors(runs, fused, trolley, side, "fy_N")
         assert est <= 0.01 * rms, (side, est, rms)
@@ -228,6 +229,21 @@ def test_calibration_comes_from_the_twin(fused, runs):
     # the twin's outboard mass is its wheel mass, the tie-rod regressions cover every trolley
     assert all(100.0 < m < 600.0 for m in cal.outboard_mass_kg.values())
     assert set(cal.tie_rod) == {1, 2, 3, 4}
+    # every trolley has both strokes: its tie rod carries their terms, on class C the
+    # side force's moment about the kingpin the arm tilts, r_l Fy / (L a) with the
+    # loaded radius r_l (fitted 0.82-0.86 of it; the closed form leaves out the
+    # pneumatic trail and the knuckle's own dynamics). On the rough road's one sinusoid
+    # the strokes and side forces move together and their coefficients trade (0.58-1.38
+    # of it, a_L = a_R -1.2 to -2.5 against -0.37 on class C): no closed form there
+    facility, _, modelled = runs
+    geo = facility.suspension.trailing_arm_length_m * facility.tie_rod.steering_arm_m
+    assert set(cal.tie_rod_stroke) == {1, 2, 3, 4}
+    for i, k in cal.tie_rod_stroke.items() if runs[1].metadata.get("scenario") == CLASS_C["name"] else ():
+        for j, side in enumerate(SIDES):
+            c = modelled.topic(truth_contact_topic(i, side)).fields
+            r_l = facility.tyre.unloaded_radius_m - np.mean(c["fz_N"]) / facility.tyre.radial_stiffness_N_per_m
+            closed = r_l * np.mean(c["fy_N"]) / geo
+            assert 0.75 < k[2 * j] / closed < 0.95, (i, side, k[2 * j], closed)
     summary = fused.summary()
     # per wheel and axis a slow and a fast part, the tie-rod biases, the loss torque;
     # per stroked wheel its spring-force and rate discrepancies and the rate error; per
@@ -321,11 +337,28 @@ def test_tie_rod_relation_splits_the_side_forces_only_where_the_twin_tells_them_
     """A left-right part of 400 N gives a_L, a_R back (0.4, 0.1, to the residual's
     sampling error); one of 10 N, under the 300 N residual, cannot: the relation falls
     back to the pair's sum (a_L = a_R = 0.25, the mean of the two)."""
-    (a_l, a_r, offset, res), resid = tie_rod_relation(*_tie_rod_case(400.0), 1e-3)
+    (a_l, a_r, offset, res), k_stroke, resid = tie_rod_relation(*_tie_rod_case(400.0), 1e-3)
     assert abs(a_l - 0.4) < 0.03 and abs(a_r - 0.1) < 0.03, (a_l, a_r)
-    assert 250.0 < res < 350.0 and resid.shape == (20_000,)
-    (a_l, a_r, _, _), _ = tie_rod_relation(*_tie_rod_case(10.0), 1e-3)
+    assert 250.0 < res < 350.0 and resid.shape == (20_000,) and k_stroke == ()
+    (a_l, a_r, _, _), _, _ = tie_rod_relation(*_tie_rod_case(10.0), 1e-3)
     assert a_l == a_r and abs(a_l - 0.25) < 0.03, (a_l, a_r)
+
+
+def test_tie_rod_relation_takes_the_strokes_terms():
+    """A tie rod that also carries -20 kN/m of each wheel's stroke and 1 kN s/m of its
+    rate (the side force turning the knuckle about a kingpin the arm tilts): the fit
+    gives them back to their sampling error under the 300 N residual (standard errors
+    about 2 % and 3 %) and leaves that residual, not the strokes' 1.4 kN as well."""
+    fy_l, fy_r, force = _tie_rod_case(400.0)
+    t = np.arange(len(force)) * 1e-3
+    x_l = 0.05 * np.sin(2 * np.pi * 1.3 * t) + 0.01 * np.sin(2 * np.pi * 7.0 * t)
+    x_r = 0.05 * np.sin(2 * np.pi * 2.1 * t + 1.0) + 0.01 * np.sin(2 * np.pi * 9.0 * t)
+    v_l, v_r = np.gradient(x_l, 1e-3), np.gradient(x_r, 1e-3)
+    force = force - 2e4 * (x_l + x_r) + 1e3 * (v_l + v_r)
+    (a_l, a_r, _, res), k, _ = tie_rod_relation(fy_l, fy_r, force, 1e-3, (x_l, v_l, x_r, v_r))
+    assert abs(a_l - 0.4) < 0.03 and abs(a_r - 0.1) < 0.03, (a_l, a_r)
+    assert np.allclose(k, (-2e4, 1e3, -2e4, 1e3), rtol=0.1), k
+    assert 250.0 < res < 350.0
 
 
 def test_resonant_part_has_its_closed_form_poles_and_variance():

@@ -90,6 +90,11 @@ class Calibration:
     # "i/side" -> (m_u [kg], c1 [N/m], c2 [N s/m], residual std [N]): fz - m_u s'' = c1 s + c2 s' + c0
     stroke_dynamics: dict[str, tuple[float, float, float, float]] = field(default_factory=dict)
     tie_rod_tau_s: dict[int, float] = field(default_factory=dict)   # i -> correlation time of the tie-rod residual [s]
+    # i -> (k_L [N/m], c_L [N s/m], k_R, c_R): the tie-rod force's terms in the strokes
+    # and stroke rates, where both wheels' strokes are measured (tie_rod_relation)
+    tie_rod_stroke: dict[int, tuple[float, float, float, float]] = field(default_factory=dict)
+    # "i/side" -> contact fy - hub fy at Omega = 0 [N] (the centripetal fit's offset)
+    hub_fy_offset_N: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -112,44 +117,94 @@ def _lstsq(columns: list[np.ndarray], y: np.ndarray) -> tuple[np.ndarray, float]
 
 
 TIE_ROD_SPLIT_T = 3.0
-"""Smallest t statistic [-] of the tie-rod relation's left-right coefficient for the
-relation to tell a trolley's two side forces apart (:func:`tie_rod_relation`)."""
+"""Smallest t statistic [-] of a tie-rod relation's term beyond the pair's sum of side
+forces (their difference, the strokes') for the relation to keep it (:func:`tie_rod_relation`)."""
 
 
-def tie_rod_relation(fy_left: np.ndarray, fy_right: np.ndarray, force: np.ndarray,
-                     dt: float) -> tuple[tuple[float, float, float, float], float]:
+TIE_ROD_STROKE_GAIN = 0.5
+"""Share [-] of the side forces' relation's residual (std) that the strokes' terms must
+bring a tie rod's relation below to be kept: on class C they leave 50-62 N of 163-352 N,
+on the rough road 8.6-35 N of 87-230 N; on the 5 s sample run, whose twin steers in
+from rest, 15.05 of 15.48 kN with 2e9 N/m on the strokes' difference, the fit of a
+transient."""
+
+
+def tie_rod_relation(fy_left: np.ndarray, fy_right: np.ndarray, force: np.ndarray, dt: float,
+                     strokes: tuple[np.ndarray, ...] = ()
+                     ) -> tuple[tuple[float, float, float, float], tuple[float, ...], np.ndarray]:
     r"""The tie-rod force as a linear function of the trolley's two side forces, fitted
-    on the twin: :math:`T = a_L F_{y,L} + a_R F_{y,R} + b` [N].
+    on the twin: :math:`T = a_L F_{y,L} + a_R F_{y,R} + \sum_j k_j x_j + b` [N].
 
-    Fitted as :math:`T = \alpha (F_{y,L} + F_{y,R}) + \beta (F_{y,L} - F_{y,R}) + b`,
-    :math:`a_{L,R} = \alpha \pm \beta`. Where the twin's run moves both wheels alike
-    (the same sideslip, both paths rough), the difference is hardly excited and
-    :math:`\beta` is the fit of the residual (the aligning moments' share, as large
-    as the force's variation): on 10 s of class C it made :math:`a_L = 0.29, a_R =
+    ``strokes`` are the wheels' suspension strokes and stroke rates (:math:`x_j`: left
+    stroke [m], its rate [m/s], right stroke, its rate) where they are measured: the
+    trailing arm's rotation tilts the kingpin, and the side force, acting a loaded
+    radius below the wheel centre, then turns the knuckle against the tie rod (about
+    :math:`r_l F_y / (L a)` per metre of stroke, L the arm's length and a the steering
+    arm's). On class C the twin's tie-rod force left 163-352 N unexplained by the side
+    forces alone and 50-62 N with the strokes (-19.5 to -20.4 kN/m on every wheel, 0.82-0.86
+    of that closed form; :math:`a_L = a_R` = -0.36 to -0.37 on all four trolleys
+    instead of +0.07 to -0.29), and real against twin the relation's error fell from
+    77-102 N to 51-52 N, the sensor's 50 N of noise.
+
+    Fitted on the pairs' sums and differences, :math:`T = \alpha (F_{y,L} + F_{y,R}) +
+    \beta (F_{y,L} - F_{y,R}) + \sum_j \kappa_j (x_{j,L} + x_{j,R}) + \delta_j (x_{j,L} -
+    x_{j,R}) + b`, :math:`a_{L,R} = \alpha \pm \beta`, :math:`k_{j,L,R} = \kappa_j \pm
+    \delta_j`. Where the twin's run moves both wheels alike (the same sideslip, both
+    paths rough) the differences are hardly excited and their coefficients are the fit
+    of the residual: on 10 s of class C :math:`\beta` made :math:`a_L = 0.29, a_R =
     -0.34` on one trolley and -0.24, -0.17 on the next, and the filter moved the two fy
-    apart by 40-70 N on the tie rod's noise. :math:`\beta` is kept only when its t
-    statistic reaches :data:`TIE_ROD_SPLIT_T`, its standard error counting one
-    independent sample per two correlation times of the residual (G. V. Bayley, J. M.
-    Hammersley, "The 'effective' number of independent observations in an
-    autocorrelated time series", J. R. Stat. Soc. Suppl. 8 (1946) 184-197); otherwise :math:`a_L = a_R` and the tie rod measures the
-    pair's sum only.
+    apart by 40-70 N on the tie rod's noise. Every term but :math:`\alpha` and
+    :math:`b` is kept only where its t statistic reaches :data:`TIE_ROD_SPLIT_T`, its
+    standard error counting one independent sample per two correlation times of the
+    residual (G. V. Bayley, J. M. Hammersley, "The 'effective' number of independent
+    observations in an autocorrelated time series", J. R. Stat. Soc. Suppl. 8 (1946)
+    184-197); without :math:`\beta`, :math:`a_L = a_R` and the tie rod measures the
+    pair's sum of fy only. The strokes' terms are kept only where they leave at most
+    :data:`TIE_ROD_STROKE_GAIN` of the residual the side forces alone leave.
 
-    Returns ((a_L, a_R, b, residual std [N]), the residual (len(force),) [N]).
+    Returns ((a_L, a_R, b, residual std [N]), the strokes' coefficients (one per
+    ``strokes`` column, 0 where dropped), the residual (len(force),) [N]).
     """
-    total, split = fy_left + fy_right, fy_left - fy_right
-    coef, res = _lstsq([total, split, 1.0], force)
-    resid = force - (coef[0] * total + coef[1] * split + coef[2])
+    plain = _tie_rod_fit([(fy_left, fy_right)], force, dt)
+    if strokes:
+        pairs = [(fy_left, fy_right)] + [(strokes[j], strokes[j + 2]) for j in range(len(strokes) // 2)]
+        with_strokes = _tie_rod_fit(pairs, force, dt)
+        if with_strokes[2] <= TIE_ROD_STROKE_GAIN * plain[2]:
+            return _tie_rod_result(with_strokes, len(pairs))
+    return _tie_rod_result(plain, 1)[0], tuple(0.0 for _ in strokes), plain[3]
+
+
+def _tie_rod_fit(pairs: list[tuple[np.ndarray, np.ndarray]], force: np.ndarray, dt: float
+                 ) -> tuple[np.ndarray, float, float, np.ndarray]:
+    """(per column of sums then differences the coefficient, 0 where dropped; the offset;
+    the residual's std; the residual) of :func:`tie_rod_relation`'s fit."""
+    columns = [l + r for l, r in pairs] + [l - r for l, r in pairs]
+    keep = list(range(len(columns)))
+
+    def fit(kept):
+        X = np.column_stack([columns[c] for c in kept] + [np.ones_like(force)])
+        coef, res = _lstsq([columns[c] for c in kept] + [1.0], force)
+        return coef, res, force - X @ coef, X
+
+    coef, res, resid, X = fit(keep)
     ok = np.isfinite(resid)
     tau = max(correlation_time_s(resid[ok], dt), 2 * dt)
-    X = np.column_stack([total[ok], split[ok], np.ones(ok.sum())])
     n_eff = max(ok.sum() * dt / (2.0 * tau), 4.0)
-    cov = res**2 * np.linalg.pinv(X.T @ X) * (ok.sum() / n_eff)
-    if abs(coef[1]) < TIE_ROD_SPLIT_T * np.sqrt(max(cov[1, 1], 0.0)):
-        coef, res = _lstsq([total, 1.0], force)
-        coef = np.array([coef[0], 0.0, coef[1]])
-        resid = force - (coef[0] * total + coef[2])
-    a_l, a_r = coef[0] + coef[1], coef[0] - coef[1]
-    return (float(a_l), float(a_r), float(coef[2]), res), resid
+    se = np.sqrt(np.maximum(np.diag(np.linalg.pinv(X[ok].T @ X[ok])), 0.0) * res**2 * ok.sum() / n_eff)
+    keep = [c for c in keep if c == 0 or abs(coef[c]) >= TIE_ROD_SPLIT_T * se[c]]
+    coef, res, resid, _ = fit(keep)
+    full = np.zeros(len(columns))
+    full[keep] = coef[:-1]
+    return full, float(coef[-1]), res, resid
+
+
+def _tie_rod_result(fitted: tuple[np.ndarray, float, float, np.ndarray], n: int
+                    ) -> tuple[tuple[float, float, float, float], tuple[float, ...], np.ndarray]:
+    """:func:`tie_rod_relation`'s result from a fit of ``n`` pairs (sums, then differences)."""
+    full, offset, res, resid = fitted
+    per_wheel = [(full[j] + full[n + j], full[j] - full[n + j]) for j in range(n)]
+    k_stroke = tuple(float(per_wheel[j][side]) for side in (0, 1) for j in range(1, n))
+    return (float(per_wheel[0][0]), float(per_wheel[0][1]), offset, res), k_stroke, resid
 
 
 def stroke_mass_kg(facility: Facility) -> float:
@@ -159,9 +214,11 @@ def stroke_mass_kg(facility: Facility) -> float:
     return facility.trolley.unsprung_mass_kg - facility.suspension.trailing_arm_mass_kg / 6.0
 
 
-def calibrate(modelled: RunLog, facility: Facility) -> Calibration:
+def calibrate(modelled: RunLog, facility: Facility, stroke_sensors: frozenset[str] = frozenset()) -> Calibration:
     r"""Fit the measurement relations on the twin's run (its hubs, tie rods and strokes
-    against its own contact forces).
+    against its own contact forces). ``stroke_sensors`` ("i/side") are the wheels whose
+    strokes the measured run has: a trolley whose two are among them, with a stroke
+    relation of a stable suspension, has its tie-rod relation in them too.
 
     The strokes give two relations: ``stroke``, the quasi-static :math:`F_z = c_1 s +
     c_2 \dot s + c_0` of the sensors-alone baseline, and ``stroke_dynamics``, Newton's
@@ -178,10 +235,10 @@ def calibrate(modelled: RunLog, facility: Facility) -> Calibration:
     g = facility.geometry
     m_out, cent, stroke, lever, dyn = {}, {}, {}, {}, {}
     m_u = stroke_mass_kg(facility)
-    tie, tie_d, tie_tau = {}, {}, {}
+    tie, tie_d, tie_tau, tie_stroke, fy_offset = {}, {}, {}, {}, {}
     fx_moment = np.zeros_like(omega)
     for i in range(1, n + 1):
-        fy = {}
+        fy, strokes = {}, []
         for side in SIDES:
             key = f"{i}/{side}"
             c = modelled.topic(truth_contact_topic(i, side)).fields
@@ -190,7 +247,7 @@ def calibrate(modelled: RunLog, facility: Facility) -> Calibration:
                 coef, _ = _lstsq([h.fields["az_mps2"] + 9.80665], c["fz_N"] - h.fields["fz_N"])
                 m_out[key] = float(coef[0])
                 coef, _ = _lstsq([omega**2, 1.0], c["fy_N"] - h.fields["fy_N"])
-                cent[key] = float(coef[0])
+                cent[key], fy_offset[key] = float(coef[0]), float(coef[1])
             s = modelled.topics.get(suspension_topic(i, side))
             if s is not None and np.std(s.fields["stroke_m"]) > 1e-6:
                 x = s.fields["stroke_m"]
@@ -199,12 +256,21 @@ def calibrate(modelled: RunLog, facility: Facility) -> Calibration:
                 stroke[key] = (float(coef[0]), float(coef[1]), float(coef[2]), res)
                 coef, res = _lstsq([x, v, 1.0], c["fz_N"] - m_u * np.gradient(v, dt))
                 dyn[key] = (m_u, float(coef[0]), float(coef[1]), res)
+                if key in stroke_sensors and min(dyn[key][:3]) > 0.0:
+                    strokes += [x, v]
             lever[key] = g.inner_path_radius_m if side == "left" else g.outer_path_radius_m
             fx_moment += lever[key] * c["fx_N"]
             fy[side] = c["fy_N"]
         tr = modelled.topics.get(tie_rod_topic(i))
         if tr is not None and min(np.std(fy["left"]), np.std(fy["right"])) >= TIE_ROD_EXCITATION_N:
-            tie[i], resid = tie_rod_relation(fy["left"], fy["right"], tr.fields["force_N"], dt)
+            # after the twin's settling, whose strokes of the start leave the linear
+            # relation 150 N more residual on class C (209 against 55 N)
+            cut = slice(int(TWIN_SETTLE_S / dt) if len(t) * dt > 3 * TWIN_SETTLE_S else 0, None)
+            both = tuple(x[cut] for x in strokes) if len(strokes) == 4 else ()
+            tie[i], k_stroke, resid = tie_rod_relation(fy["left"][cut], fy["right"][cut],
+                                                       tr.fields["force_N"][cut], dt, both)
+            if any(k_stroke):
+                tie_stroke[i] = k_stroke
             tie_tau[i] = max(correlation_time_s(resid[np.isfinite(resid)], dt), 2 * dt)
             d = tr.fields["displacement_m"]
             if np.std(d) > 1e-5:
@@ -213,7 +279,7 @@ def calibrate(modelled: RunLog, facility: Facility) -> Calibration:
     J = facility.drive.shaft_inertia_kgm2
     coef, res = _lstsq([-fx_moment, 1.0],
                        shaft.fields["torque_Nm"] - J * omega_dot)
-    return Calibration(m_out, cent, tie, tie_d, stroke, J, lever, res, dyn, tie_tau)
+    return Calibration(m_out, cent, tie, tie_d, stroke, J, lever, res, dyn, tie_tau, tie_stroke, fy_offset)
 
 
 # --- the filter --------------------------------------------------------------------------
@@ -359,12 +425,36 @@ def resonance_transition(res: Resonance, dt: float) -> tuple[np.ndarray, np.ndar
     return Phi, unit * res.sigma_N**2 / var
 
 
+TWIN_RESONANT_AXES = ("/fy_N",)
+"""Axes whose fast discrepancy takes the resonance of the twin's own contact force
+where it has one (:func:`discrepancy_model`): on class C the side force's error is the
+wheel-hop mode, 11.0-11.2 Hz and zeta 0.02-0.03 (97-99 % of its power in 5-20 Hz),
+which the twin's own side force shows at 11.0-11.5 Hz, zeta 0.03-0.05; a first-order
+part of 18 ms cannot follow its autocorrelation (-0.9 at 40 ms, +0.7 at 80 ms) and the
+noise identification put it at its floor."""
+
+
+def fast_correlation_time_s(x: np.ndarray, dt: float) -> float:
+    """Correlation time [s] of a series' content above :data:`SLOW_CUTOFF_HZ` (its 1/e
+    time, at least two samples)."""
+    x = x[np.isfinite(x)][:STATISTICS_SAMPLES]
+    b, a = signal.butter(2, SLOW_CUTOFF_HZ * 2 * dt)
+    return max(correlation_time_s(x - signal.filtfilt(b, a, x), dt), 2 * dt)
+
+
 def discrepancy_model(residuals: dict[str, tuple[np.ndarray, float, str]], keys: list[str],
-                      dt: float) -> DiscrepancyModel:
+                      dt: float, twin_forces: dict[str, np.ndarray] | None = None) -> DiscrepancyModel:
     """Per wheel and axis ("i/side/axis"), the Gauss-Markov parts fitted on the best
     residual that wheel has (its hub, else its stroke or tie rod), else the largest
     fitted on any wheel for that axis: a wheel with no sensor of its own is assumed to
-    be as wrong in the twin as the worst one that has."""
+    be as wrong in the twin as the worst one that has.
+
+    The fast part's correlation time is that of the twin's own contact force of the
+    wheel and axis (``twin_forces``, its content above :data:`SLOW_CUTOFF_HZ`) where
+    given: the twin's error is the same tyre and suspension's response to a road the
+    twin does not know, of the same spectral shape, and on class C the two times agree
+    (fy 18-19 ms against 18-20 ms, fx 11-12 against 11-12), while a residual under a
+    hub's noise gives the noise's two samples (fy: 2 ms)."""
     slow, fast, source, resonant = {}, {}, {}, {}
     for key, (r, nv, where) in residuals.items():
         if np.isfinite(r).sum() > 1000:
@@ -390,6 +480,14 @@ def discrepancy_model(residuals: dict[str, tuple[np.ndarray, float, str]], keys:
                 resonant[key] = max(peaks, key=lambda g: g.sigma_N)
         else:
             slow[key], fast[key], source[key] = GaussMarkov(3e3, 2.0), GaussMarkov(1e3, 0.02), "prior"
+    for key, force in (twin_forces or {}).items():
+        if key not in fast or np.isfinite(force).sum() <= 1000:
+            continue
+        fast[key] = GaussMarkov(fast[key].sigma_N, fast_correlation_time_s(force, dt))
+        mode = fit_resonance(force, 0.0, dt) if key.endswith(TWIN_RESONANT_AXES) else None
+        if mode is not None:                          # the fast part is the mode's
+            resonant[key] = Resonance(fast[key].sigma_N, mode.freq_hz, mode.damping)
+            fast[key] = GaussMarkov(DISCREPANCY_FLOOR_N, fast[key].tau_s)
     return DiscrepancyModel(slow, fast, source, resonant)
 
 
@@ -528,6 +626,12 @@ def autocovariance_least_squares(model: LinearModel, innovation: np.ndarray, lag
     return weights[:len(Q_parts)], weights[len(Q_parts):]
 
 
+PAIRED_AXES = ("fy_N",)
+"""Axes whose parts share one identified weight per trolley and part (:func:`_identify_noise`):
+a tie rod measures its pair's sum of fy, and the two wheels' twins err alike (class C,
+the fy discrepancy's std left/right 11.8/11.8, 7.6/7.6, 17.4/18.2, 6.5/6.4 N; seed 5
+32/34, 28/30, 46/49, 23/24 N), while free weights split a pair's sum between its wheels
+at random (class C trolley 3: 16 and 32 N off against the twin's 17 and 18)."""
 SHARED_AXES = ("fx_N",)
 """Axes whose parts without a sensor of their own share one identified weight per part:
 the shaft torque measures the sum of every wheel's fx (:func:`_identify_noise`)."""
@@ -552,17 +656,14 @@ def _identify_noise(model: LinearModel, innovation: np.ndarray, states: list[str
     walks, and the rate-error states of wheels without a hub (no innovation sees them),
     are kept as they are; a hubbed wheel's rate error is one of ``input_parts``.
 
-    The parts of ``unseen`` ("i/side/axis": a wheel and axis with no sensor of its own,
+    The fy parts of a trolley share one weight per part (:data:`PAIRED_AXES`). The
+    parts of ``unseen`` ("i/side/axis": a wheel and axis with no sensor of its own,
     its first guess that of the worst fitted wheel) are not fitted one by one: the
     innovations see only sums of them. The fx parts (:data:`SHARED_AXES`) share one
-    weight per part (slow, fast): the shaft torque measures the sum of every fx, with only the loss torque
-    beside it. The others take, per axis and part, the largest stationary variance
-    identified on a wheel that has a sensor of its own: a tie-rod
-    force sees a trolley's two fy only in a weighted sum beside the relation's own
-    error, as large and with similar correlation times, which the autocovariances do
-    not tell apart (on class C a shared fy weight took that error into the unseen fy:
-    their sigma 130-240 N, errors 120-170 N, where the twin's fy was 7-17 N off). The
-    lags reach three of the slowest correlation times.
+    weight per part (slow, fast): the shaft torque measures the sum of every fx, with
+    only the loss torque beside it. The others take, per axis and part, the largest
+    stationary variance identified on a wheel that has a sensor of its own. The lags
+    reach three of the slowest correlation times.
     """
     F, Q, R = model.F, model.Q, model.R
     groups: dict[str, list[int]] = {}
@@ -571,7 +672,9 @@ def _identify_noise(model: LinearModel, innovation: np.ndarray, states: list[str
         if len(name.split("/")) != 4:
             continue
         i, side, axis, part = name.split("/")
-        if f"{i}/{side}/{axis}" not in unseen:
+        if axis in PAIRED_AXES:
+            groups.setdefault(f"{i}/{axis}/{part}", []).append(k)
+        elif f"{i}/{side}/{axis}" not in unseen:
             groups.setdefault(name, []).append(k)
         elif axis in SHARED_AXES:
             groups.setdefault(f"unseen/{axis}/{part}", []).append(k)
@@ -603,13 +706,13 @@ def _identify_noise(model: LinearModel, innovation: np.ndarray, states: list[str
     Q_new = Q_fixed.copy()
     for w, part in zip(theta, Q_parts):
         Q_new += w * part
+    R_new = R_fixed + np.diag(rho * np.diag(R))
     stationary = np.diag(Q_new) / np.maximum(1.0 - np.diag(F) ** 2, 1e-300)
     for k, kind in copied.items():                   # the worst identified wheel's variance
         seen = [j for name, members in groups.items() if not name.startswith("unseen/")
                 and name.endswith("/" + kind) for j in members]
         if seen:
             Q_new[k, k] = float(stationary[seen].max()) * (1.0 - F[k, k] ** 2)
-    R_new = R_fixed + np.diag(rho * np.diag(R))
     return Q_new, R_new
 
 
@@ -648,7 +751,8 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
     trolleys' hub transducers from the filter (to check it against them).
     """
     n = facility.geometry.n_trolleys
-    cal = calibrate(modelled, facility)
+    cal = calibrate(modelled, facility, frozenset(f"{i}/{s}" for i in range(1, n + 1) for s in SIDES
+                                                  if suspension_topic(i, s) in measured.topics))
     match = AngleMatch(measured, modelled)
     t = match.t_ns
     twin_topics = {name: top for name, top in modelled.topics.items() if len(top) >= 2}
@@ -750,6 +854,12 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
             aL, aR, _, res = cal.tie_rod[i]
             f = on_time_base(t, tr, "force_N")
             w = {**both(i, "left", "fy_N", aL), **both(i, "right", "fy_N", aR), f"{i}/tie_rod_bias": 1.0}
+            if i in cal.tie_rod_stroke:                 # the strokes' terms, in their states c1 ds
+                k_st = cal.tie_rod_stroke[i]
+                for j, side in enumerate(SIDES):
+                    c1 = cal.stroke_dynamics[f"{i}/{side}"][1]
+                    w[f"{i}/{side}/stroke"] = k_st[2 * j] / c1
+                    w[f"{i}/{side}/stroke_rate"] = k_st[2 * j + 1] / c1
             if i in tie_error:                          # in units of its first-guess std
                 w[f"{i}/tie_rod_error"] = max(res, DISCREPANCY_FLOOR_N)
             rows.append(row(w))
@@ -820,7 +930,9 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
 
     if not rows:
         raise InputError("fusion found no measurement to use")
-    disc = discrepancy_model(residuals, [f"{i}/{s}/{a}" for i, s in wheels for a in AXES], dt)
+    disc = discrepancy_model(residuals, [f"{i}/{s}/{a}" for i, s in wheels for a in AXES], dt,
+                             {f"{i}/{s}/{a}": twin(truth_contact_topic(i, s), a)[int(TWIN_SETTLE_S / dt):]
+                              for i, s in wheels for a in AXES})
     del residuals                                    # from here on only z
     # a resonant fx part (force and rate) per wheel whose hub shows one: in its hub's fx
     # and in its fx, not in the shaft torque (the trolley's inertia takes a wheel-spin
@@ -828,19 +940,22 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
     # the wheels' 160-230 N would make at the arm). A wheel without a hub takes the worst
     # one's as variance of its fx alone: nothing sees it, and as states the unobservable
     # lightly damped modes left the Riccati solver's Schur reordering ill-conditioned
+    # A resonant fy part (the twin's wheel-hop mode) is in every row its fast part is
+    # in: the hub's fy, the tie rod's force and displacement
     resonant_unseen = {}
-    for i, s in wheels:
-        key = f"{i}/{s}/fx_N"
-        if key not in disc.resonant:
-            continue
-        if f"hub {i}/{s} fx_N" not in labels:
+    for key in disc.resonant:
+        i, s, a = key.split("/")
+        seen = [r for r, h in enumerate(rows) if h[index[f"{key}/fast"]] != 0.0] if a == "fy_N" \
+            else [labels.index(f"hub {i}/{s} fx_N")] if f"hub {i}/{s} fx_N" in labels else []
+        if not seen:
             resonant_unseen[key] = disc.resonant[key]
             continue
         for part in ("force", "rate"):
             index[f"{key}/resonant/{part}"] = len(states)
             states.append(f"{key}/resonant/{part}")
         rows = [np.pad(h, (0, len(states) - len(h))) for h in rows]
-        rows[labels.index(f"hub {i}/{s} fx_N")][index[f"{key}/resonant/force"]] = 1.0
+        for r in seen:
+            rows[r][index[f"{key}/resonant/force"]] = rows[r][index[f"{key}/fast"]] if a == "fy_N" else 1.0
     # what of the wheels' resonant fx reaches the shaft (on class C 0.3 kN m at 15-20 Hz,
     # 80 % of the shaft residual): a resonant part of the shaft torque's own
     if shaft_resonance is not None:
@@ -884,13 +999,23 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
                   if key not in resonant_unseen]
     if shaft_resonance is not None:
         resonances.append(("shaft_resonance", shaft_resonance))
+    paired: dict[str, int] = {}                       # "i/axis" -> its input part
     for name, res in resonances:                     # each seen by its sensor: identified
         pr = [index[f"{name}/force"], index[f"{name}/rate"]]
         F[np.ix_(pr, pr)], block = resonance_transition(res, dt)
         guess = np.zeros((nx, nx))
         guess[np.ix_(pr, pr)] = block
         Q += guess
-        input_parts.append((guess, guess * (DISCREPANCY_FLOOR_N / res.sigma_N) ** 2))
+        floor = guess * (DISCREPANCY_FLOOR_N / res.sigma_N) ** 2
+        parts = name.split("/")
+        pair = f"{parts[0]}/{parts[2]}" if len(parts) == 4 and parts[2] in PAIRED_AXES else None
+        if pair in paired:                            # one weight for the trolley's two
+            g0, f0 = input_parts[paired[pair]]
+            input_parts[paired[pair]] = (g0 + guess, f0 + floor)
+            continue
+        if pair is not None:
+            paired[pair] = len(input_parts)
+        input_parts.append((guess, floor))
     for i in tie_error:
         k = index[f"{i}/tie_rod_error"]
         phi = np.exp(-dt / cal.tie_rod_tau_s[i])
@@ -969,8 +1094,9 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
     y = np.ascontiguousarray(y.T)
     var = np.ascontiguousarray(var.T)
     for r, (i, s) in enumerate(wheels):              # the resonances nothing sees
-        if f"{i}/{s}/fx_N" in resonant_unseen:
-            var[r * len(AXES) + AXES.index("fx_N")] += resonant_unseen[f"{i}/{s}/fx_N"].sigma_N ** 2
+        for a in AXES:
+            if f"{i}/{s}/{a}" in resonant_unseen:
+                var[r * len(AXES) + AXES.index(a)] += resonant_unseen[f"{i}/{s}/{a}"].sigma_N ** 2
     np.sqrt(np.maximum(var, 0.0, out=var), out=var)
     est = RunLog(facility=facility, metadata=dict(measured.metadata))
     for r, (i, s) in enumerate(wheels):
@@ -989,10 +1115,11 @@ def sensor_estimate(measured: RunLog, cal: Calibration, facility: Facility,
     through the twin-fitted relations, without the twin's dynamics or the filter.
 
     A wheel with a hub transducer takes it, corrected to the contact patch (fz by the
-    outboard mass times the vertical acceleration, fy by the centripetal term); other
+    outboard mass times the vertical acceleration, fy by the centripetal fit, its
+    offset included: at the run's constant speed it holds most of it); other
     wheels take fz from the stroke relation ``c1 s + c2 ds/dt + c0`` and fy from the
-    trolley's two tie-rod relations solved for the pair (force: ``a_L fy_L + a_R fy_R``;
-    displacement: ``fy_L + fy_R``). fx without a hub is not observable per wheel: NaN.
+    trolley's two tie-rod relations solved for the pair (force: ``a_L fy_L + a_R fy_R``
+    with its strokes' terms; displacement: ``fy_L + fy_R``). fx without a hub is not observable per wheel: NaN.
     Fields are absent where the sensors to form them are; ``hide_hubs`` as for :func:`fuse`.
     """
     shaft = measured.topic(SHAFT_STATE)
@@ -1007,6 +1134,10 @@ def sensor_estimate(measured: RunLog, cal: Calibration, facility: Facility,
             aL, aR, b, _ = cal.tie_rod[i]
             k_d, b_d, _ = cal.tie_rod_displacement[i]
             f = on_time_base(t, tr, "force_N") - b
+            for j, side in enumerate(SIDES if i in cal.tie_rod_stroke else ()):
+                k, c = cal.tie_rod_stroke[i][2 * j: 2 * j + 2]
+                x = on_time_base(t, measured.topic(suspension_topic(i, side)), "stroke_m")
+                f = f - k * x - c * np.gradient(x, dt)
             total = k_d * on_time_base(t, tr, "displacement_m") + b_d
             if abs(aL - aR) > 1e-6:                     # [aL aR; 1 1] [fyL fyR] = [f, total]
                 fy_pair = ((f - aR * total) / (aL - aR), (aL * total - f) / (aL - aR))
@@ -1017,7 +1148,8 @@ def sensor_estimate(measured: RunLog, cal: Calibration, facility: Facility,
             if hub is not None and i not in hide_hubs and key in cal.outboard_mass_kg:
                 fields["fz_N"] = on_time_base(t, hub, "fz_N") + cal.outboard_mass_kg[key] * (
                     on_time_base(t, hub, "az_mps2") + 9.80665)
-                fields["fy_N"] = on_time_base(t, hub, "fy_N") + cal.centripetal_kgm[key] * omega**2
+                fields["fy_N"] = (on_time_base(t, hub, "fy_N") + cal.centripetal_kgm[key] * omega**2
+                                  + cal.hub_fy_offset_N.get(key, 0.0))
                 fields["fx_N"] = on_time_base(t, hub, "fx_N")
             else:
                 st = measured.topics.get(suspension_topic(i, side))
