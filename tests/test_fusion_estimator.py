@@ -22,7 +22,7 @@ from aptlab.fusion.estimator import (AXES, Resonance, autocovariance_least_squar
 from aptlab.fusion.kalman import LinearModel, kalman_filter, rts_smoother
 from aptlab.pipeline import PipelineConfig, fuse_run, run_twin
 from aptlab.noise import noise_variance
-from aptlab.runlog import SIDES, estimate_topic, hub_topic, truth_contact_topic
+from aptlab.runlog import SHAFT_STATE, SIDES, estimate_topic, hub_topic, truth_contact_topic
 from aptlab.twin.scenario import scenario_from_dict, simulate_scenario
 
 STROKE_SENSOR = {"noise": {"stroke_m": 1e-5}, "quantum": {"stroke_m": 4e-6}}
@@ -228,6 +228,14 @@ def test_calibration_comes_from_the_twin(fused, runs):
     cal = fused.calibration
     # the twin's outboard mass is its wheel mass, the tie-rod regressions cover every trolley
     assert all(100.0 < m < 600.0 for m in cal.outboard_mass_kg.values())
+    # a hub's fy misses the centripetal force of the mass outboard of it, m_out r Omega^2:
+    # the twin's mean contact-minus-hub fy within 0.1 % of it (class C 638.7 against 638.9 N)
+    omega = runs[2].topic(SHAFT_STATE).fields["speed_radps"][SKIP]
+    for key, kgm in cal.centripetal_kgm.items():
+        i, side = int(key[0]), key.split("/")[1]
+        gap = (runs[2].topic(truth_contact_topic(i, side)).fields["fy_N"]
+               - runs[2].topic(hub_topic(i, side)).fields["fy_N"])[SKIP]
+        assert np.mean(gap) == pytest.approx(kgm * np.mean(omega**2), rel=1e-3), key
     assert set(cal.tie_rod) == {1, 2, 3, 4}
     # every trolley has both strokes: its tie rod carries their terms, on class C the
     # side force's moment about the kingpin the arm tilts, r_l Fy / (L a) with the

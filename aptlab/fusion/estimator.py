@@ -80,7 +80,8 @@ class Calibration:
     """Coefficients fitted on the twin's run; every one with the residual it left [unit]."""
 
     outboard_mass_kg: dict[str, float]          # "i/side" -> m_out (hub fz + m_out (g + az) = fz)
-    centripetal_kgm: dict[str, float]           # "i/side" -> contact fy - hub fy per Omega^2
+    # "i/side" -> contact fy - hub fy per Omega^2: m_out times the wheel's path radius
+    centripetal_kgm: dict[str, float]
     tie_rod: dict[int, tuple[float, float, float, float]]   # i -> (a_L, a_R, offset [N], residual std [N])
     tie_rod_displacement: dict[int, tuple[float, float, float]]  # i -> (k_d [N/m], offset [N], residual std [N])
     stroke: dict[str, tuple[float, float, float, float]]   # "i/side" -> (c1 [N/m], c2 [N s/m], c0 [N], residual std [N])
@@ -93,8 +94,6 @@ class Calibration:
     # i -> (k_L [N/m], c_L [N s/m], k_R, c_R): the tie-rod force's terms in the strokes
     # and stroke rates, where both wheels' strokes are measured (tie_rod_relation)
     tie_rod_stroke: dict[int, tuple[float, float, float, float]] = field(default_factory=dict)
-    # "i/side" -> contact fy - hub fy at Omega = 0 [N] (the centripetal fit's offset)
-    hub_fy_offset_N: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -235,7 +234,7 @@ def calibrate(modelled: RunLog, facility: Facility, stroke_sensors: frozenset[st
     g = facility.geometry
     m_out, cent, stroke, lever, dyn = {}, {}, {}, {}, {}
     m_u = stroke_mass_kg(facility)
-    tie, tie_d, tie_tau, tie_stroke, fy_offset = {}, {}, {}, {}, {}
+    tie, tie_d, tie_tau, tie_stroke = {}, {}, {}, {}
     fx_moment = np.zeros_like(omega)
     for i in range(1, n + 1):
         fy, strokes = {}, []
@@ -246,8 +245,11 @@ def calibrate(modelled: RunLog, facility: Facility, stroke_sensors: frozenset[st
             if h is not None:
                 coef, _ = _lstsq([h.fields["az_mps2"] + 9.80665], c["fz_N"] - h.fields["fz_N"])
                 m_out[key] = float(coef[0])
-                coef, _ = _lstsq([omega**2, 1.0], c["fy_N"] - h.fields["fy_N"])
-                cent[key], fy_offset[key] = float(coef[0]), float(coef[1])
+                # the centripetal force of the mass outboard of the transducer, in closed
+                # form: at the run's constant speed a fit on Omega^2 is the split of a
+                # constant (class C: 64 t m and -19 kN for the 2.07 t m that matches the
+                # twin's mean contact-minus-hub fy to 0.2 N)
+                cent[key] = m_out[key] * (g.inner_path_radius_m if side == "left" else g.outer_path_radius_m)
             s = modelled.topics.get(suspension_topic(i, side))
             if s is not None and np.std(s.fields["stroke_m"]) > 1e-6:
                 x = s.fields["stroke_m"]
@@ -279,7 +281,7 @@ def calibrate(modelled: RunLog, facility: Facility, stroke_sensors: frozenset[st
     J = facility.drive.shaft_inertia_kgm2
     coef, res = _lstsq([-fx_moment, 1.0],
                        shaft.fields["torque_Nm"] - J * omega_dot)
-    return Calibration(m_out, cent, tie, tie_d, stroke, J, lever, res, dyn, tie_tau, tie_stroke, fy_offset)
+    return Calibration(m_out, cent, tie, tie_d, stroke, J, lever, res, dyn, tie_tau, tie_stroke)
 
 
 # --- the filter --------------------------------------------------------------------------
@@ -1115,8 +1117,7 @@ def sensor_estimate(measured: RunLog, cal: Calibration, facility: Facility,
     through the twin-fitted relations, without the twin's dynamics or the filter.
 
     A wheel with a hub transducer takes it, corrected to the contact patch (fz by the
-    outboard mass times the vertical acceleration, fy by the centripetal fit, its
-    offset included: at the run's constant speed it holds most of it); other
+    outboard mass times the vertical acceleration, fy by its centripetal force); other
     wheels take fz from the stroke relation ``c1 s + c2 ds/dt + c0`` and fy from the
     trolley's two tie-rod relations solved for the pair (force: ``a_L fy_L + a_R fy_R``
     with its strokes' terms; displacement: ``fy_L + fy_R``). fx without a hub is not observable per wheel: NaN.
@@ -1148,8 +1149,7 @@ def sensor_estimate(measured: RunLog, cal: Calibration, facility: Facility,
             if hub is not None and i not in hide_hubs and key in cal.outboard_mass_kg:
                 fields["fz_N"] = on_time_base(t, hub, "fz_N") + cal.outboard_mass_kg[key] * (
                     on_time_base(t, hub, "az_mps2") + 9.80665)
-                fields["fy_N"] = (on_time_base(t, hub, "fy_N") + cal.centripetal_kgm[key] * omega**2
-                                  + cal.hub_fy_offset_N.get(key, 0.0))
+                fields["fy_N"] = on_time_base(t, hub, "fy_N") + cal.centripetal_kgm[key] * omega**2
                 fields["fx_N"] = on_time_base(t, hub, "fx_N")
             else:
                 st = measured.topics.get(suspension_topic(i, side))
