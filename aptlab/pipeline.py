@@ -572,8 +572,10 @@ def evaluate_run(path: str | Path, config: PipelineConfig = PipelineConfig(), *,
     table has the RMS errors, normalised (fz by the static wheel load, fy and fx by
     their RMS), of the fused estimate and of the baselines computed alike: the twin
     alone (the model facility), the sensors alone
-    (:func:`~aptlab.fusion.estimator.sensor_estimate`), the updated twin alone; and the
-    2-sigma coverage. The first ``skip_s`` seconds (the filter's start) are left out.
+    (:func:`~aptlab.fusion.estimator.sensor_estimate`), the updated twin alone; the
+    2-sigma coverage and the error's RMS over the stated sigma's. The summary pools
+    these per axis over the wheels without hub transducers (the coverage's mean, the
+    ratio's RMS). The first ``skip_s`` seconds (the filter's start) are left out.
     """
     from aptlab.fusion.estimator import sensor_estimate
     from aptlab.runlog import truth_contact_topic
@@ -610,9 +612,20 @@ def evaluate_run(path: str | Path, config: PipelineConfig = PipelineConfig(), *,
                     tw = log_.topic(truth_contact_topic(wheel[1], wheel[2]))
                     row[f"{label}_nrmse"] = nrmse(np.interp(t, tw.t_ns, tw.fields[axis]) - x, scale)
             row["sensors_nrmse"] = nrmse(sens[axis][keep] - x, scale) if axis in sens else float("nan")
-            row["coverage_2sigma"] = float(np.mean(np.abs(est.fields[axis][keep] - x)
-                                                   <= 2 * est.fields[f"{axis}_sigma"][keep]))
+            e, sigma = est.fields[axis][keep] - x, est.fields[f"{axis}_sigma"][keep]
+            row["coverage_2sigma"] = float(np.mean(np.abs(e) <= 2 * sigma))
+            row["error_over_sigma"] = float(np.sqrt(np.mean(e**2) / np.mean(sigma**2)))
             rows.append(row)
-    summary = {"consistency": result.consistency.to_dict(),
+    table = pd.DataFrame(rows)
+    # pooled over the wheels without hub transducers: one run holds one draw of the twin
+    # update's error per trolley, so a single wheel's coverage says less than the pool's
+    pooled = {}
+    for axis in ("fz_N", "fy_N", "fx_N") if rows else ():
+        g = table[~table["hub"] & (table["axis"] == axis)]
+        if len(g):
+            pooled[axis] = {"coverage_2sigma": float(g["coverage_2sigma"].mean()),
+                            "error_over_sigma": float(np.sqrt(np.mean(g["error_over_sigma"] ** 2))),
+                            "wheels": int(len(g))}
+    summary = {"consistency": result.consistency.to_dict(), "pooled_without_hubs": pooled,
                "twin_update": update.to_dict() if update is not None else None}
-    return pd.DataFrame(rows), summary
+    return table, summary

@@ -6,6 +6,7 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 
 SCENARIO = textwrap.dedent("""
@@ -67,5 +68,10 @@ def test_evaluate_reports_fusion_against_truth(run):
     assert len(rows) == 24 and not rows[(2, "left", "fz_N")]["hub"]
     assert rows[(1, "left", "fz_N")]["fused_nrmse"] < 0.01
     assert "nis_mean" in out["consistency"]
+    unseen = [r for r in out["wheels"] if not r["hub"] and r["axis"] == "fz_N"]
+    pooled = out["pooled_without_hubs"]["fz_N"]
+    assert pooled["wheels"] == len(unseen) == 2              # every trolley has hubs, 2's hidden
+    assert pooled["coverage_2sigma"] == pytest.approx(np.mean([r["coverage_2sigma"] for r in unseen]))
+    assert 0.0 < pooled["error_over_sigma"] < 10.0
     bad = aptlab("evaluate", run, "--hide-hubs", "two")
     assert bad.returncode == 2 and "--hide-hubs" in bad.stderr

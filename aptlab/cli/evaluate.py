@@ -4,7 +4,8 @@ For a simulated run (it carries ``/truth/...`` topics): the fused contact forces
 RMS error as a share of the static wheel load (fz) or of the signal's RMS (fy, fx),
 next to the baselines computed alike (the twin alone; the sensors alone: hub
 transducers where fitted, else the stroke and tie-rod relations; the twin updated to
-the run's strokes), the 2-sigma coverage, the fitted damper, spring and tyre factors
+the run's strokes), the 2-sigma coverage and the error over the stated sigma (and
+both pooled over the wheels without hubs), the fitted damper, spring and tyre factors
 per trolley, and the filter's NIS against its chi-square band. ``--hide-hubs 1,3`` withholds those
 trolleys' hub transducers from the filter.
 """
@@ -49,6 +50,11 @@ def run(args: argparse.Namespace) -> int:
             print(f"  trolley {f['trolley']}: damper x{f['damper_scale']:.3f}, spring x{f['spring_scale']:.3f}, "
                   f"tyre x{f['tyre_stiffness_scale']:.3f}; stroke residual "
                   f"{f['stroke_rms_before_m'] * 1e3:.3f} -> {f['stroke_rms_after_m'] * 1e3:.3f} mm")
+    pooled = summary["pooled_without_hubs"]
+    if pooled:
+        print("\nwheels without hub transducers, pooled: " + " | ".join(
+            f"{axis} coverage {p['coverage_2sigma']:.3f}, error/sigma {p['error_over_sigma']:.2f}"
+            for axis, p in pooled.items()))
     band = consistency["nis_band"]
     verdict = "within" if consistency["nis_ok"] else "OUTSIDE"
     print(f"\nNIS {consistency['nis_mean']:.3f} per measurement, {verdict} its 95% band "
