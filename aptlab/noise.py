@@ -2,17 +2,32 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
-def noise_variance(x: np.ndarray) -> float:
-    """White-noise variance of a sampled signal from its second differences [unit^2].
+DIFFERENCE_ORDER = 3
+"""Order of the differences the white-noise variance is estimated from [-]: a sinusoid of
+frequency f passes the k-th difference with gain (2 sin(pi f dt))^k against the noise's
+sqrt(C(2k, k)), so each order divides a smooth signal's share by (2 sin(pi f dt))^2
+(an 11 Hz wheel-hop mode at 1 kHz: 2e-5 at k = 2, 1e-7 at k = 3). On the rough road's
+tie-rod forces the second differences put the 50 N noise at 50.2-52.0 N, which the
+filter's NIS then read as 0.93-0.97 on those channels; the third give 49.2-51.0 N."""
 
-    For a smooth signal plus white noise of variance s^2, the second difference has
-    variance 6 s^2 (the signal's part is negligible well below the Nyquist frequency).
+
+def noise_variance(x: np.ndarray, order: int = DIFFERENCE_ORDER) -> float:
+    """White-noise variance of a sampled signal from its differences of ``order`` [unit^2].
+
+    For a smooth signal plus white noise of variance s^2, the k-th difference has
+    variance C(2k, k) s^2 (the sum of the squared binomial coefficients), the signal's
+    part negligible well below the Nyquist frequency (the difference-based estimators of
+    P. Hall, J. W. Kay, D. M. Titterington, "Asymptotically optimal difference-based
+    estimation of variance in nonparametric regression", Biometrika 77 (1990) 521-528,
+    with the binomial sequence: :data:`DIFFERENCE_ORDER`).
     """
-    d2 = np.diff(x[np.isfinite(x)], 2)
-    return float(np.var(d2) / 6.0) if d2.size > 10 else 0.0
+    d = np.diff(x[np.isfinite(x)], order)
+    return float(np.var(d) / math.comb(2 * order, order)) if d.size > 10 else 0.0
 
 
 def correlation_time_s(x: np.ndarray, dt: float, max_samples: int = 1 << 17) -> float:
