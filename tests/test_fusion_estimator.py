@@ -18,7 +18,8 @@ import scipy.linalg
 
 from aptlab.fusion.consistency import check_innovations
 from aptlab.fusion.estimator import (AXES, Resonance, autocovariance_least_squares, fit_resonance,
-                                     fuse, resonance_transition, sensor_estimate, tie_rod_relation)
+                                     fuse, rate_error_variance, resonance_transition, sensor_estimate,
+                                     tie_rod_relation)
 from aptlab.fusion.kalman import LinearModel, kalman_filter, rts_smoother
 from aptlab.pipeline import PipelineConfig, fuse_run, run_twin
 from aptlab.noise import noise_variance
@@ -125,8 +126,9 @@ def test_trolleys_without_hub_transducers_meet_the_targets(runs, fused, trolley)
 
 @pytest.mark.xfail(reason="issue 5: rough road: the update matches this rig to 0.1-3 N, inside "
                           "the discrepancy model's 1 N floors: coverage 1.000 everywhere; class "
-                          "C + A: fz 0.985-1.000 (the update's errors there 0.03-1.4 of their "
-                          "sigmas), fy 0.34-1.00 (trolley 2 0.34: the side force's wheel-hop "
+                          "C + A: fz 0.998-1.000 (one draw per trolley of the update's rate "
+                          "errors, 0.46-1.4 of their sigmas and 50-75 % of the fz error's "
+                          "variance), fy 0.34-1.00 (trolley 2 0.34: the side force's wheel-hop "
                           "part, 7.6 N, identified at its 1 N floor on the 3 s the window holds; "
                           "trolleys 3-4 1.000); seeds 6-11: 16 of 36 fz and 2 of 36 fy cells in "
                           "band, pooled 0.935 and 0.72 (see docs/fusion.md)", strict=False)
@@ -136,6 +138,40 @@ def test_two_sigma_coverage_between_90_and_99_percent(runs, fused, trolley):
         for axis in ("fz_N", "fy_N"):
             _, _, cover, _ = errors(runs, fused, trolley, side, axis)
             assert 0.90 <= cover <= 0.99, (side, axis, cover)
+
+
+@pytest.mark.parametrize("trolley", [2, 3, 4])
+def test_fz_sigma_covers_the_peak_loads(runs, fused, trolley):
+    """Without a hub a wheel's fz answers to its strokes through the updated spring and
+    damper rates, constants of the run whose error grows with the stroke and its rate
+    (:func:`rate_error_variance`): the 2-sigma coverage at the wheel's 5 % largest loads,
+    those that make the damage (ESAL ~ P^4), is at least 0.90. With a sigma constant over
+    the run it was 0.857 and 0.913 on class C's trolley 4, whose fz error is 320-336 N
+    there against 173-179 N over the run (its update's spring 0.962 for 1.0)."""
+    _, measured, _ = runs
+    for side in SIDES:
+        truth = measured.topic(truth_contact_topic(trolley, side)).fields["fz_N"][SKIP]
+        est = fused.estimate.topic(estimate_topic(trolley, side))
+        e, sigma = est.fields["fz_N"][SKIP] - truth, est.fields["fz_N_sigma"][SKIP]
+        load = np.abs(truth - truth.mean())
+        peak = load >= np.quantile(load, 0.95)
+        assert np.mean(np.abs(e[peak]) <= 2 * sigma[peak]) >= 0.90, side
+
+
+def test_rate_error_variance_has_its_closed_form():
+    """A stroke s = A sin(w t) with rate errors of standard deviations sk, sc: the force's
+    variance (sk A sin w t)^2 + (sc A w cos w t)^2, its mean where the stroke is missing."""
+    dt, A, w, sk, sc = 1e-3, 0.02, 2 * np.pi * 1.5, 4e3, 300.0
+    t = np.arange(20000) * dt
+    s = A * np.sin(w * t)
+    var = rate_error_variance(s, dt, sk, sc)
+    closed = (sk * A * np.sin(w * t)) ** 2 + (sc * A * w * np.cos(w * t)) ** 2
+    assert np.allclose(var[1:-1], closed[1:-1], rtol=1e-4, atol=1e-6 * closed.max())
+    gap = s.copy()
+    gap[5000:5100] = np.nan
+    var = rate_error_variance(gap, dt, sk, sc)
+    assert np.all(np.isfinite(var))
+    assert var[5050] == pytest.approx((sk**2 + (sc * w) ** 2) * A**2 / 2, rel=0.01)
 
 
 def test_nis_within_its_95_percent_band(runs, fused):
@@ -254,12 +290,14 @@ def test_calibration_comes_from_the_twin(fused, runs):
             assert 0.75 < k[2 * j] / closed < 0.95, (i, side, k[2 * j], closed)
     summary = fused.summary()
     # per wheel and axis a slow and a fast part, the tie-rod biases, the loss torque;
-    # per stroked wheel its spring-force and rate discrepancies and the rate error; per
-    # tie rod its relation's error; force and rate of each resonant part a sensor sees
-    # (a hub's fx, the shaft torque)
+    # per stroked wheel its spring-force and rate discrepancies, and the rate error where
+    # a hub sees it (trolley 1's two wheels; elsewhere its variance is the estimate's);
+    # per tie rod its relation's error; force and rate of each resonant part a sensor
+    # sees (a hub's fx, the shaft torque)
     resonant = sum(name.endswith("resonant/force") or name == "shaft_resonance/force"
                    for name in fused.states)
-    assert summary["n_states"] == 4 * 2 * 3 * 2 + 4 + 1 + 8 * 3 + 4 + 2 * resonant
+    assert summary["n_states"] == 4 * 2 * 3 * 2 + 4 + 1 + 8 * 2 + 2 + 4 + 2 * resonant
+    assert {n for n in fused.states if n.endswith("rate_error")} == {"1/left/rate_error", "1/right/rate_error"}
     assert "shaft torque" in summary["measurements"]
 
 

@@ -308,6 +308,31 @@ def stroke_transition(m_u: float, c1: float, c2: float, dt: float) -> tuple[np.n
     return E[:2, :2], E[:2, 2]
 
 
+def rate_error_variance(stroke_m: np.ndarray, dt: float, spring_sd_N_per_m: float,
+                        damper_sd_Ns_per_m: float) -> np.ndarray:
+    r"""Variance [N^2] over time of the force a suspension's spring and damper rates, off
+    the model's by unknown constants :math:`\Delta k`, :math:`\Delta c` (standard
+    deviations ``spring_sd_N_per_m``, ``damper_sd_Ns_per_m``, independent), add to the
+    contact force: :math:`\Delta F = \Delta k\, s + \Delta c\, \dot s` (the linear
+    spring and damper of the quarter-car model, T. D. Gillespie, "Fundamentals of
+    Vehicle Dynamics", SAE 1992, ch. 5), so :math:`\mathrm{var}\,\Delta F(t) =
+    (\sigma_k s)^2 + (\sigma_c \dot s)^2`, ``stroke_m`` (N,) taken about its mean.
+    Where the stroke is missing (and next to a gap, where its rate is) the variance is
+    its mean over the run.
+
+    The rates are constants of the run: where the strokes alone measure the wheel (no
+    hub), nothing averages their error out, and its force is largest where the
+    suspension moves most, at the peak loads (class C, trolley 4: the fused fz error at
+    its 5 % largest loads 320-336 N against 173-179 N over the run).
+    """
+    s = stroke_m - np.nanmean(stroke_m)
+    var = (spring_sd_N_per_m * s) ** 2 + (damper_sd_Ns_per_m * np.gradient(s, dt)) ** 2
+    missing = ~np.isfinite(var)
+    if missing.any():
+        var[missing] = np.mean(var[~missing]) if (~missing).any() else 0.0
+    return var
+
+
 @dataclass(frozen=True)
 class GaussMarkov:
     """A first-order Gauss-Markov process: stationary std [N] and correlation time [s]."""
@@ -782,6 +807,8 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
     omega_t = twin(SHAFT_STATE, "speed_radps")
 
     wheels = [(i, s) for i in range(1, n + 1) for s in SIDES]
+    hubbed = {(i, s) for i, s in wheels if hub_topic(i, s) in measured.topics and i not in hide_hubs
+              and hub_topic(i, s) in twin_topics and f"{i}/{s}" in cal.outboard_mass_kg}
     # the wheels whose strokes enter through their dynamics (a spring and a damper that
     # hold the wheel: the error dynamics are stable)
     stroked = [(i, s) for i, s in wheels
@@ -789,7 +816,8 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
                and f"{i}/{s}" in cal.stroke_dynamics
                and min(cal.stroke_dynamics[f"{i}/{s}"][:3]) > 0.0]
     # state layout: per wheel and axis a slow and a fast part; then biases; then per
-    # stroked wheel its spring-force and rate discrepancies and the rate-error force
+    # stroked wheel its spring-force and rate discrepancies, and where a hub sees it the
+    # rate-error force (elsewhere nothing does: its variance is added to the estimate's)
     states = [f"{i}/{s}/{a}/{part}" for i, s in wheels for a in AXES for part in ("slow", "fast")]
     # a bias is a state only where its sensor is used (a random walk nothing measures has
     # no stationary covariance)
@@ -797,7 +825,8 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
                 and tie_rod_topic(i) in measured.topics and tie_rod_topic(i) in twin_topics]
     states += [f"{i}/tie_rod_bias" for i in tie_used]
     states += ["shaft_loss_torque"] if "torque_Nm" in shaft_m.fields else []
-    states += [f"{i}/{s}/{part}" for i, s in stroked for part in ("stroke", "stroke_rate", "rate_error")]
+    states += [f"{i}/{s}/{part}" for i, s in stroked
+               for part in ("stroke", "stroke_rate") + (("rate_error",) if (i, s) in hubbed else ())]
     tie_error = [i for i in tie_used if i in cal.tie_rod_tau_s]
     states += [f"{i}/tie_rod_error" for i in tie_error]
     index = {name: k for k, name in enumerate(states)}
@@ -820,19 +849,19 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
         return {f"{i}/{s}/{a}/slow": w, f"{i}/{s}/{a}/fast": w}
 
     def total(i, s, a) -> dict[str, float]:
-        """The wheel's whole discrepancy on axis a: for fz of a stroked wheel also the
-        force of the suspension's rate errors, which its strokes do not show; for fx its
-        resonant part where it has one."""
-        extra = {f"{i}/{s}/rate_error": 1.0} if a == "fz_N" and (i, s) in stroked else {}
+        """The wheel's whole discrepancy on axis a: for fz of a stroked wheel with a hub
+        also the force of the suspension's rate errors, which its strokes do not show; for
+        fx its resonant part where it has one."""
+        extra = {f"{i}/{s}/rate_error": 1.0} if a == "fz_N" and f"{i}/{s}/rate_error" in index else {}
         if f"{i}/{s}/{a}/resonant/force" in index:
             extra[f"{i}/{s}/{a}/resonant/force"] = 1.0
         return {**both(i, s, a), **extra}
 
     for i, s in wheels:
         key = f"{i}/{s}"
-        hub = measured.topics.get(hub_topic(i, s))
-        if hub is None or i in hide_hubs or hub_topic(i, s) not in twin_topics or key not in cal.outboard_mass_kg:
+        if (i, s) not in hubbed:
             continue
+        hub = measured.topics[hub_topic(i, s)]
         az = on_time_base(t, hub, "az_mps2")
         corr = {"fz_N": cal.outboard_mass_kg[key] * (az - twin(hub_topic(i, s), "az_mps2")),
                 "fy_N": cal.centripetal_kgm[key] * (omega_m**2 - omega_t**2),
@@ -885,9 +914,11 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
     # as two states, the spring-force discrepancy p = c1 ds and its rate; the stroke is
     # measured as c1 (x - x_twin) = p with the transducer's white noise. A rate of the
     # real suspension off the twin's (shares u_k, u_c) adds a force the strokes do not
-    # show, u_k c1 s + u_c c2 s': the state rate_error, part of the wheel's fz
+    # show, u_k c1 s + u_c c2 s': where a hub sees it, the state rate_error, part of the
+    # wheel's fz; elsewhere its variance over time, added to the estimate's
     dynamics: dict[tuple[int, str], tuple[float, float, float, float]] = {}
     rate_error: dict[tuple[int, str], GaussMarkov] = {}
+    rate_unseen: dict[tuple[int, str], tuple[float, float]] = {}   # (sd of c1, of c2)
     for i, s in stroked:
         key = f"{i}/{s}"
         m_u, c1, c2, res = cal.stroke_dynamics[key]
@@ -905,9 +936,11 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
         residuals.setdefault(f"{key}/fz_N", (c1 * dx + c2 * rate, c1**2 * nv + c2**2 * nv / (2 * dt**2),
                                              "stroke"))
         u_k, u_c = (suspension_uncertainty or {}).get(i, (0.0, DAMPER_WEAR))
+        if (i, s) not in hubbed:
+            rate_unseen[(i, s)] = (u_k * c1, u_c * c2)
+            continue
+        var_u = float(np.mean(rate_error_variance(x, dt, u_k * c1, u_c * c2)))
         xs = np.nan_to_num(x - np.nanmean(x))
-        var_u = (u_k * c1) ** 2 * float(np.mean(xs**2)) \
-            + (u_c * c2) ** 2 * float(np.mean(np.gradient(xs, dt) ** 2))
         rate_error[(i, s)] = GaussMarkov(max(float(np.sqrt(var_u)), 1.0),
                                          max(correlation_time_s(xs, dt), 2 * dt))
 
@@ -991,7 +1024,7 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
             Q[k, k] = (100.0**2) * dt / 3600.0         # loss torque: ~100 N m an hour
     input_parts = []                                    # the relations' error forces
     for i, s in stroked:                                # a hub sees the rate error: identified
-        if f"hub {i}/{s} fz_N" in labels:
+        if (i, s) in hubbed:
             k = index[f"{i}/{s}/rate_error"]
             guess, floor = np.zeros((nx, nx)), np.zeros((nx, nx))
             guess[k, k] = Q[k, k]
@@ -1095,10 +1128,13 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
     # place: an hour's estimate costs no more than the smoother's outputs
     y = np.ascontiguousarray(y.T)
     var = np.ascontiguousarray(var.T)
-    for r, (i, s) in enumerate(wheels):              # the resonances nothing sees
+    for r, (i, s) in enumerate(wheels):              # the resonances and rate errors nothing sees
         for a in AXES:
             if f"{i}/{s}/{a}" in resonant_unseen:
                 var[r * len(AXES) + AXES.index(a)] += resonant_unseen[f"{i}/{s}/{a}"].sigma_N ** 2
+        if (i, s) in rate_unseen:
+            x = on_time_base(t, measured.topics[suspension_topic(i, s)], "stroke_m")
+            var[r * len(AXES) + AXES.index("fz_N")] += rate_error_variance(x, dt, *rate_unseen[(i, s)])
     np.sqrt(np.maximum(var, 0.0, out=var), out=var)
     est = RunLog(facility=facility, metadata=dict(measured.metadata))
     for r, (i, s) in enumerate(wheels):
