@@ -564,6 +564,12 @@ def modelled_run(path: str | Path, config: PipelineConfig = PipelineConfig()) ->
     return runlog, run_twin(runlog, facility, config), facility
 
 
+PEAK_SHARE = 0.05
+"""Share of a wheel's samples with the largest loads (furthest from its mean) whose
+coverage :func:`evaluate_run` reports beside the run's: with the damage growing as the
+fourth power of the load, the estimate's sigma must hold there most of all."""
+
+
 def evaluate_run(path: str | Path, config: PipelineConfig = PipelineConfig(), *,
                  hide_hubs: tuple[int, ...] = (), skip_s: float = 1.0) -> tuple[pd.DataFrame, dict]:
     """Fusion of a simulated run against its truth topics, per wheel and axis.
@@ -573,10 +579,17 @@ def evaluate_run(path: str | Path, config: PipelineConfig = PipelineConfig(), *,
     their RMS), of the fused estimate and of the baselines computed alike: the twin
     alone (the model facility), the sensors alone
     (:func:`~aptlab.fusion.estimator.sensor_estimate`), the updated twin alone; the
-    2-sigma coverage and the error's RMS over the stated sigma's. The summary pools
-    these per axis over the wheels without hub transducers (the coverage's mean, the
-    ratio's RMS). The first ``skip_s`` seconds (the filter's start) are left out.
+    2-sigma coverage, over the run and at the :data:`PEAK_SHARE` largest loads (those
+    that make the damage), the error's RMS over the stated sigma's and the NEES (the
+    mean of the squared error over the variance, 1 for a consistent estimate: [1]_ sec
+    5.4). The summary pools these per axis over the wheels without hub transducers (the
+    coverages' and NEES' means, the ratio's RMS). The first ``skip_s`` seconds (the
+    filter's start) are left out.
+
+    .. [1] Y. Bar-Shalom, X. R. Li, T. Kirubarajan, "Estimation with Applications to
+       Tracking and Navigation", Wiley 2001.
     """
+    from aptlab.fusion.consistency import coverage, nees_mean
     from aptlab.fusion.estimator import sensor_estimate
     from aptlab.runlog import truth_contact_topic
 
@@ -612,9 +625,13 @@ def evaluate_run(path: str | Path, config: PipelineConfig = PipelineConfig(), *,
                     tw = log_.topic(truth_contact_topic(wheel[1], wheel[2]))
                     row[f"{label}_nrmse"] = nrmse(np.interp(t, tw.t_ns, tw.fields[axis]) - x, scale)
             row["sensors_nrmse"] = nrmse(sens[axis][keep] - x, scale) if axis in sens else float("nan")
-            e, sigma = est.fields[axis][keep] - x, est.fields[f"{axis}_sigma"][keep]
-            row["coverage_2sigma"] = float(np.mean(np.abs(e) <= 2 * sigma))
-            row["error_over_sigma"] = float(np.sqrt(np.mean(e**2) / np.mean(sigma**2)))
+            y, var = est.fields[axis][keep], est.fields[f"{axis}_sigma"][keep] ** 2
+            load = np.abs(x - x.mean())
+            peak = load >= np.quantile(load, 1.0 - PEAK_SHARE)
+            row["coverage_2sigma"] = coverage(y, var, x)
+            row["peak_coverage_2sigma"] = coverage(y[peak], var[peak], x[peak])
+            row["error_over_sigma"] = float(np.sqrt(np.mean((y - x) ** 2) / np.mean(var)))
+            row["nees"] = nees_mean(y, var, x)
             rows.append(row)
     table = pd.DataFrame(rows)
     # pooled over the wheels without hub transducers: one run holds one draw of the twin
@@ -624,8 +641,9 @@ def evaluate_run(path: str | Path, config: PipelineConfig = PipelineConfig(), *,
         g = table[~table["hub"] & (table["axis"] == axis)]
         if len(g):
             pooled[axis] = {"coverage_2sigma": float(g["coverage_2sigma"].mean()),
+                            "peak_coverage_2sigma": float(g["peak_coverage_2sigma"].mean()),
                             "error_over_sigma": float(np.sqrt(np.mean(g["error_over_sigma"] ** 2))),
-                            "wheels": int(len(g))}
+                            "nees": float(g["nees"].mean()), "wheels": int(len(g))}
     summary = {"consistency": result.consistency.to_dict(), "pooled_without_hubs": pooled,
                "twin_update": update.to_dict() if update is not None else None}
     return table, summary

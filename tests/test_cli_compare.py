@@ -73,5 +73,12 @@ def test_evaluate_reports_fusion_against_truth(run):
     assert pooled["wheels"] == len(unseen) == 2              # every trolley has hubs, 2's hidden
     assert pooled["coverage_2sigma"] == pytest.approx(np.mean([r["coverage_2sigma"] for r in unseen]))
     assert 0.0 < pooled["error_over_sigma"] < 10.0
+    assert pooled["nees"] == pytest.approx(np.mean([r["nees"] for r in unseen]))
+    assert pooled["peak_coverage_2sigma"] == pytest.approx(np.mean([r["peak_coverage_2sigma"] for r in unseen]))
+    for r in out["wheels"]:
+        assert r["nees"] > 0.0 and 0.0 <= r["peak_coverage_2sigma"] <= 1.0
+    text = aptlab("evaluate", run, "--hide-hubs", "2")
+    assert text.returncode == 0, text.stderr
+    assert "peak loads" in text.stdout and "NEES" in text.stdout and "innovations" in text.stdout
     bad = aptlab("evaluate", run, "--hide-hubs", "two")
     assert bad.returncode == 2 and "--hide-hubs" in bad.stderr

@@ -4,9 +4,10 @@ For a simulated run (it carries ``/truth/...`` topics): the fused contact forces
 RMS error as a share of the static wheel load (fz) or of the signal's RMS (fy, fx),
 next to the baselines computed alike (the twin alone; the sensors alone: hub
 transducers where fitted, else the stroke and tie-rod relations; the twin updated to
-the run's strokes), the 2-sigma coverage and the error over the stated sigma (and
-both pooled over the wheels without hubs), the fitted damper, spring and tyre factors
-per trolley, and the filter's NIS against its chi-square band. ``--hide-hubs 1,3`` withholds those
+the run's strokes), the 2-sigma coverage (over the run and at the 5 % largest loads),
+the error over the stated sigma and the NEES (all pooled over the wheels without hubs
+too), the fitted damper, spring and tyre factors per trolley, and the filter's NIS
+against its chi-square band and the innovations' whiteness. ``--hide-hubs 1,3`` withholds those
 trolleys' hub transducers from the filter.
 """
 
@@ -53,10 +54,13 @@ def run(args: argparse.Namespace) -> int:
     pooled = summary["pooled_without_hubs"]
     if pooled:
         print("\nwheels without hub transducers, pooled: " + " | ".join(
-            f"{axis} coverage {p['coverage_2sigma']:.3f}, error/sigma {p['error_over_sigma']:.2f}"
-            for axis, p in pooled.items()))
+            f"{axis} coverage {p['coverage_2sigma']:.3f} (peak loads {p['peak_coverage_2sigma']:.3f}), "
+            f"error/sigma {p['error_over_sigma']:.2f}, NEES {p['nees']:.2f}" for axis, p in pooled.items()))
     band = consistency["nis_band"]
     verdict = "within" if consistency["nis_ok"] else "OUTSIDE"
     print(f"\nNIS {consistency['nis_mean']:.3f} per measurement, {verdict} its 95% band "
           f"[{band[0]:.3f}, {band[1]:.3f}]")
+    white = "white" if consistency["white"] else "NOT white"
+    print(f"innovations {white}: largest lag-1 autocorrelation {consistency['innovation_lag1']:.3f} "
+          f"(bound {consistency['whiteness_band']:.3f})")
     return 0
