@@ -4,8 +4,9 @@ One seed is one run: the test's 10 s of ``fusion_class_c.toml`` (hubs on trolley
 "real" rig with softer tyres and a worn damper, class A construction roughness the twin
 does not know), simulated, the twin run and updated, fused. Prints per seed the held-out
 NIS against its band and, for trolleys 2-4, the 2-sigma coverage of fz and fy per wheel;
-then, over the seeds, the pooled coverage, the median error over sigma and how many
-wheel-axis cells fall inside 90-99 %. About 45 s a seed.
+then, over the seeds, the pooled coverage (over the runs and at each wheel's 5 % largest
+loads), the NEES, the median error over sigma and how many wheel-axis cells fall inside
+90-99 %. About 45 s a seed.
 
     python benchmarks/fusion_seeds.py [--seeds 6 7 8 9 10 11]
 """
@@ -27,7 +28,8 @@ AXES = ("fz_N", "fy_N")
 
 
 def one_seed(seed: int) -> tuple[float, tuple[float, float], dict[str, np.ndarray]]:
-    """(held-out NIS, its band, per axis the (wheels, 3) array of coverage, error RMS, sigma median)."""
+    """(held-out NIS, its band, per axis the (wheels, 5) array of coverage, error RMS, sigma
+    median, coverage at the wheel's 5 % largest loads, NEES)."""
     scn = scenario_from_dict({**tomllib.loads(SCENARIO.read_text()), "duration_s": 10.0, "seed": seed},
                              source=str(SCENARIO))
     measured = simulate_scenario(scn)
@@ -39,9 +41,14 @@ def one_seed(seed: int) -> tuple[float, tuple[float, float], dict[str, np.ndarra
         for i in TROLLEYS:
             for side in SIDES:
                 est = fused.estimate.topic(estimate_topic(i, side))
-                e = (est.fields[axis] - measured.topic(truth_contact_topic(i, side)).fields[axis])[SKIP:]
+                truth = measured.topic(truth_contact_topic(i, side)).fields[axis][SKIP:]
+                e = est.fields[axis][SKIP:] - truth
                 sigma = est.fields[f"{axis}_sigma"][SKIP:]
-                rows.append((np.mean(np.abs(e) <= 2 * sigma), np.sqrt(np.mean(e**2)), np.median(sigma)))
+                load = np.abs(truth - truth.mean())
+                peak = load >= np.quantile(load, 0.95)
+                inside = np.abs(e) <= 2 * sigma
+                rows.append((np.mean(inside), np.sqrt(np.mean(e**2)), np.median(sigma), np.mean(inside[peak]),
+                             np.mean((e / sigma) ** 2)))
         out[axis] = np.array(rows)
     c = fused.consistency
     return c.nis_mean, c.nis_band, out
@@ -63,7 +70,8 @@ def main() -> None:
     for axis in AXES:
         a = np.concatenate([out[axis] for _, _, out in results])
         cover = a[:, 0]
-        print(f"  {axis}: pooled coverage {cover.mean():.3f}, median error/sigma {np.median(a[:, 1] / a[:, 2]):.2f}, "
+        print(f"  {axis}: pooled coverage {cover.mean():.3f} (peak loads {a[:, 3].mean():.3f}), NEES "
+              f"{a[:, 4].mean():.2f}, median error/sigma {np.median(a[:, 1] / a[:, 2]):.2f}, "
               f"error RMS {np.sqrt(np.mean(a[:, 1] ** 2)):.1f} N, cells inside 90-99 %: "
               f"{int(np.sum((cover >= 0.90) & (cover <= 0.99)))} of {len(cover)}")
 
