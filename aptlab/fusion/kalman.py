@@ -195,7 +195,12 @@ def steady_state(model: LinearModel) -> SteadyState:
             break
         # a Newton (Kleinman) step: the covariance the gain K really gives
         A = F - F @ K @ H
-        P_next = scipy.linalg.solve_discrete_lyapunov(A, Q + F @ K @ R @ K.T @ F.T)
+        with warnings.catch_warnings():             # the residual judges the step
+            # a weakly observed random walk leaves a closed-loop pole pair with a
+            # product near 1, which scipy's bilinear Lyapunov solver perturbs and warns
+            # about (the ISO class C demo run's nightly)
+            warnings.filterwarnings("ignore", 'Input "a" has an eigenvalue pair', RuntimeWarning)
+            P_next = scipy.linalg.solve_discrete_lyapunov(A, Q + F @ K @ R @ K.T @ F.T)
         step = _riccati_gain(F, H, Q, R, P_next)
         if not step[3] < residual:
             break
