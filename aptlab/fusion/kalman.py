@@ -122,9 +122,13 @@ RICCATI_RTOL = 1e-9
 
 
 RICCATI_REFINEMENTS = 2
-"""Newton steps on a stationary solution whose residual exceeds :data:`RICCATI_RTOL`
-(the solver's own rounding on an ill-conditioned model: a covariance with a condition
-number of 2e7, 4 s of the nightly's sample run without the twin update, left 6.8e-9)."""
+"""Newton steps on every stationary solution, each kept while it lowers the residual. A
+small residual does not make a solution exact where a random walk's unit eigenvalue
+makes the equation ill-conditioned: on the tests' three-wheel model scipy's solution has
+a residual of 2.4e-12 and lies 2e-8 off the fixed point (one step: 4e-16, and the
+Riccati recursion started on it stays within 3e-15 over 1500 steps, against 4e-10), on
+an AMD EPYC's OpenBLAS kernels; a covariance with a condition number of 2e7 (4 s of the
+nightly's sample run without the twin update) left a residual of 6.8e-9."""
 
 
 def _riccati_gain(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray,
@@ -180,9 +184,9 @@ def steady_state(model: LinearModel) -> SteadyState:
     the sensors hardly see: a random-walk bias behind a relation with coefficients of
     2e7, fitted on a twin at rest, gave a residual of 4e-3 and a variance of -6588),
     instead of filtering with it. A solution that misses the tolerance by the solver's
-    rounding gets up to :data:`RICCATI_REFINEMENTS` Newton steps first (Kleinman: the
-    stationary covariance of the filter with the current gain, a discrete Lyapunov
-    equation).
+    rounding is mended, and every solution refined, by up to :data:`RICCATI_REFINEMENTS`
+    Newton steps (Kleinman: the stationary covariance of the filter with the current
+    gain, a discrete Lyapunov equation).
     """
     F, H, Q, R = model.F, model.H, model.Q, model.R
     try:
@@ -191,8 +195,6 @@ def steady_state(model: LinearModel) -> SteadyState:
         P_prior = _scaled_riccati(F, H, Q, R)
     P_prior, K, S, residual = _riccati_gain(F, H, Q, R, P_prior)
     for _ in range(RICCATI_REFINEMENTS):
-        if residual <= RICCATI_RTOL:
-            break
         # a Newton (Kleinman) step: the covariance the gain K really gives
         A = F - F @ K @ H
         with warnings.catch_warnings():             # the residual judges the step
