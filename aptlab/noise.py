@@ -30,6 +30,19 @@ def noise_variance(x: np.ndarray, order: int = DIFFERENCE_ORDER) -> float:
     return float(np.var(d) / math.comb(2 * order, order)) if d.size > 10 else 0.0
 
 
+def noise_variance_rel_se(n: int, order: int = DIFFERENCE_ORDER) -> float:
+    """Relative standard error [-] of :func:`noise_variance` on ``n`` samples of Gaussian
+    white noise.
+
+    The k-th differences d_i of white noise are correlated at lags j <= k with
+    rho_j = (-1)^j C(2k, k+j) / C(2k, k), so the mean of d_i^2 has the variance
+    (2 s^4 / n) sum_j rho_j^2, and sum_j C(2k, k+j)^2 = C(4k, 2k) (Vandermonde): the
+    relative standard error is sqrt(2 C(4k, 2k) / C(2k, k)^2 / n), 2.2 % on 10 s at 1 kHz
+    for k = 3 (1.7 times the sqrt(2/n) of a variance seen directly).
+    """
+    return math.sqrt(2.0 * math.comb(4 * order, 2 * order) / math.comb(2 * order, order) ** 2 / max(n, 1))
+
+
 def correlation_time_s(x: np.ndarray, dt: float, max_samples: int = 1 << 17) -> float:
     """1/e time of the autocorrelation of x [s] (FFT autocorrelation of its first
     ``max_samples``: two minutes at 1 kHz hold every time scale the filter models)."""

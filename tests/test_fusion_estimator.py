@@ -17,12 +17,12 @@ import pytest
 import scipy.linalg
 
 from aptlab.fusion.consistency import check_innovations
-from aptlab.fusion.estimator import (AXES, Resonance, autocovariance_least_squares, fit_resonance,
-                                     fuse, rate_error_variance, resonance_transition, sensor_estimate,
-                                     tie_rod_relation)
+from aptlab.fusion.estimator import (AXES, Resonance, _identify_noise, autocovariance_least_squares,
+                                     fit_resonance, fuse, rate_error_variance, resonance_transition,
+                                     sensor_estimate, tie_rod_relation)
 from aptlab.fusion.kalman import LinearModel, kalman_filter, rts_smoother
 from aptlab.pipeline import PipelineConfig, fuse_run, run_twin
-from aptlab.noise import noise_variance
+from aptlab.noise import noise_variance, noise_variance_rel_se
 from aptlab.runlog import SHAFT_STATE, SIDES, estimate_topic, hub_topic, truth_contact_topic
 from aptlab.twin.scenario import scenario_from_dict, simulate_scenario
 
@@ -174,19 +174,16 @@ def test_rate_error_variance_has_its_closed_form():
     assert var[5050] == pytest.approx((sk**2 + (sc * w) ** 2) * A**2 / 2, rel=0.01)
 
 
-def test_nis_within_its_95_percent_band(runs, fused):
+def test_nis_within_its_95_percent_band(fused):
     """Issue 5: the time-average NIS per measurement, on the part of the run the noise
-    identification did not see, within its two-sided 95 % chi-square band. Class C:
-    0.9989 (band 0.9910-1.0090; seed 5 1.024, seeds 6-11 0.982-1.006, three of six in
-    band). The rough road, where the update leaves
-    the twin 0.1-3 N off and the 1 N floors dominate, is below its band: an xfail there."""
+    identification did not see, within its two-sided 95 % chi-square band: class C
+    1.0056 (band 0.9910-1.0090), the rough road 0.9962 (0.9918-1.0082). Over seeds 5-11
+    (not a test) four of seven inside on either (class C 0.983-1.021, the rough road
+    0.978-1.004). With each R held at or above its sensor's noise as estimated, not down
+    to ``FLOOR_SE_MARGIN`` of that estimate's standard errors below it, the rough road
+    read 0.983 here and was inside on one seed of eight."""
     c = fused.consistency
-    inside = c.nis_band[0] <= c.nis_mean <= c.nis_band[1]
-    if not inside and runs[1].metadata.get("scenario") == SCENARIO["name"]:
-        pytest.xfail(f"issue 5: rough road held-out NIS {c.nis_mean:.3f} (band {c.nis_band[0]:.3f}-"
-                     f"{c.nis_band[1]:.3f}; channels 0.92-1.02, the strokes' and tie rods' S "
-                     "above their innovations by the discrepancy floors)")
-    assert inside, c
+    assert c.nis_band[0] <= c.nis_mean <= c.nis_band[1], c
 
 
 @pytest.mark.parametrize("trolley", [2, 3, 4])
@@ -346,6 +343,25 @@ def test_autocovariance_least_squares_finds_q_and_r_from_a_wrong_filter():
     assert not wrong.nis_ok and not wrong.white, wrong
     right = check_innovations(kalman_filter(found, z), start=half)
     assert right.nis_ok and right.white, right
+
+
+def test_identification_may_set_r_below_an_estimated_noise_floor_by_its_standard_errors():
+    """A floor 4 % above the true noise (two standard errors of a 10 s estimate, 2.15 %
+    each): held exactly it keeps R at 1.04 of the truth or above; with the floor's standard
+    error the identification may go down to 1.04 (1 - 2 x 0.0215) = 0.995 of it, and finds
+    the truth there to ALS's sampling error on 30 000 steps (1.011 and 1.023), below the
+    floor."""
+    F, H, Q, R, z = _gauss_markov_pair()
+    half = len(z) // 2
+    floor = 1.04 * np.diag(R)
+    model = LinearModel(F, H, Q, np.diag(floor))
+    first = kalman_filter(model, z)
+    states = ["1/left/fz_N/slow", "1/left/fz_N/fast"]
+    for rel_se, low, high in ((0.0, 1.04, 1.2), (0.0215, 0.995, 1.035)):
+        _, R_id = _identify_noise(model, first.innovation[:half], states, floor, rel_se, 1e-3)
+        ratio = np.diag(R_id) / np.diag(R)
+        assert np.all((ratio >= low - 1e-9) & (ratio <= high)), (rel_se, ratio)
+    assert noise_variance_rel_se(10_000) == pytest.approx(0.0215, rel=0.01)
 
 
 def test_identification_does_not_hide_a_model_error_of_structure():

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from aptlab.noise import DIFFERENCE_ORDER, noise_variance
+from aptlab.noise import DIFFERENCE_ORDER, noise_variance, noise_variance_rel_se
 
 N = 1 << 20
 
@@ -32,3 +32,16 @@ def test_a_wheel_hop_mode_biases_second_differences_not_third():
         assert noise_variance(x, order) == pytest.approx(1.0 + bias, rel=0.01)
     assert g2**2 * A**2 / 12 > 0.07
     assert noise_variance(x) == pytest.approx(1.0, rel=0.01) and DIFFERENCE_ORDER == 3
+
+
+@pytest.mark.parametrize("order", [1, 3])
+def test_the_estimates_scatter_has_its_closed_form(order):
+    """Over 2000 records of 10 000 samples of white noise the estimate's relative standard
+    deviation is sqrt(2 C(4k, 2k) / C(2k, k)^2 / n): sqrt(3 / n) for first differences
+    (a known result: 1.73 % here), 2.15 % for the third. The scatter of a standard
+    deviation estimated from 2000 draws is 1.6 %: 5 % tolerance."""
+    n, draws = 10_000, 2000
+    x = np.random.default_rng(order + 10).normal(0.0, 1.0, (draws, n))
+    estimates = np.array([noise_variance(row, order) for row in x])
+    assert np.std(estimates) == pytest.approx(noise_variance_rel_se(n, order), rel=0.05)
+    assert noise_variance_rel_se(n, 1) == pytest.approx(np.sqrt(3 / n), rel=1e-12)

@@ -52,7 +52,7 @@ from scipy.optimize import nnls
 from aptlab.errors import InputError
 from aptlab.facility import Facility
 from aptlab.align import AngleMatch, on_time_base
-from aptlab.noise import correlation_time_s, noise_variance
+from aptlab.noise import correlation_time_s, noise_variance, noise_variance_rel_se
 from aptlab.fusion.consistency import Consistency, check_innovations
 from aptlab.fusion.kalman import LinearModel, kalman_filter, rts_smoother
 from aptlab.runlog import (SHAFT_STATE, SIDES, RunLog, Topic, estimate_topic, hub_topic,
@@ -664,8 +664,17 @@ SHARED_AXES = ("fx_N",)
 the shaft torque measures the sum of every wheel's fx (:func:`_identify_noise`)."""
 
 
+FLOOR_SE_MARGIN = 2.0
+"""How far below the sensors' noise, in standard errors of its estimate
+(:func:`~aptlab.noise.noise_variance_rel_se`: 2.2 % on 10 s at 1 kHz), the noise
+identification may set a measurement's R [-]. The floor is itself estimated: held
+exactly, each R is the larger of two noisy estimates of the same noise, biased up, and
+the rough road's held-out NIS read 0.983 (band 0.992-1.008; its strokes at their floors
+0.92-0.98)."""
+
+
 def _identify_noise(model: LinearModel, innovation: np.ndarray, states: list[str],
-                    r_floor: np.ndarray, dt: float,
+                    r_floor: np.ndarray, floor_rel_se: float, dt: float,
                     input_parts: list[tuple[np.ndarray, np.ndarray]] = (),
                     unseen: frozenset[str] = frozenset()) -> tuple[np.ndarray, np.ndarray]:
     r"""Q and R of the fusion model from its first filter's innovations (ALS,
@@ -674,7 +683,8 @@ def _identify_noise(model: LinearModel, innovation: np.ndarray, states: list[str
     Each Gauss-Markov part's driving variance is :math:`Q_{kk} = q_{1N} + \theta_k Q^{fit}_{kk}`,
     :math:`q_{1N}` that of a 1 N process (the discrepancy model's floor); each
     measurement's :math:`R_{jj} = R^{floor}_{jj} + \rho_j R^{fit}_{jj}`, the floor being
-    the sensor's own noise (second differences): the share of the calibration residual
+    the sensor's own noise (its differences, ``r_floor``) less :data:`FLOOR_SE_MARGIN`
+    of that estimate's relative standard errors ``floor_rel_se``: the share of the calibration residual
     that does not cancel, or any widening (a worn damper breaks the stroke relation of a
     twin that was not updated), is what the innovations show. ``input_parts`` are
     (first guess, floor) pairs of Q blocks of the strokes' dynamics (the error force of
@@ -714,7 +724,7 @@ def _identify_noise(model: LinearModel, innovation: np.ndarray, states: list[str
     Q_fixed[gm, gm] = q_floor
     for guess, floor in input_parts:
         Q_fixed += floor - guess
-    R_fixed = np.diag(np.minimum(r_floor, np.diag(R)))
+    R_fixed = np.diag(np.minimum(r_floor * (1.0 - FLOOR_SE_MARGIN * floor_rel_se), np.diag(R)))
     slowest = float(np.max(-dt / np.log(np.clip(phi, 1e-12, 1 - 1e-12))))
     top = int(max(2, min(len(innovation) // 20, 3 * slowest / dt)))
     lags = np.unique(np.r_[0, np.geomspace(1, top, 15).astype(int)])
@@ -1104,7 +1114,8 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
     settle = settle if n_id - settle >= IDENTIFICATION_MIN_SAMPLES else 0
     if n_id >= IDENTIFICATION_MIN_SAMPLES:
         unseen = frozenset(k for k, where in disc.source.items() if where in ("worst fitted wheel", "prior"))
-        Q_id, R_id = _identify_noise(model, res.innovation[settle:n_id], states, np.array(rlow), dt,
+        Q_id, R_id = _identify_noise(model, res.innovation[settle:n_id], states, np.array(rlow),
+                                     noise_variance_rel_se(len(t)), dt,
                                      input_parts, unseen)
         found = LinearModel(F, H, Q_id, R_id)
         if _identified_model_ok(found, model):
