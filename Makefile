@@ -28,8 +28,10 @@ demo: $(STAMP)
 	@echo "      into demo-out/store/ (catalog, Parquet, recordings, reports/*/index.html);"
 	@echo "      open the replay with: .venv/bin/rerun demo-out/rough_road.rrd"
 
+# two workers, one test file each at a time (its module fixtures built once): the
+# tests' own times add up to 13.6 min, the suite took 7.7 min on two cores
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 bench: $(STAMP)
 	status=0; for b in benchmarks/*.py; do $(BIN)/python $$b || status=1; done; exit $$status
