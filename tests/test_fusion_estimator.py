@@ -130,8 +130,8 @@ def test_trolleys_without_hub_transducers_meet_the_targets(runs, fused, trolley)
                           "errors, 0.46-1.4 of their sigmas and 50-75 % of the fz error's "
                           "variance), fy 0.34-1.00 (trolley 2 0.34: the side force's wheel-hop "
                           "part, 7.6 N, identified at its 1 N floor on the 3 s the window holds; "
-                          "trolleys 3-4 1.000); seeds 6-11: 16 of 36 fz and 2 of 36 fy cells in "
-                          "band, pooled 0.935 and 0.72 (see docs/fusion.md)", strict=False)
+                          "trolleys 3-4 1.000); seeds 6-11: 9 of 36 fz and 5 of 36 fy cells in "
+                          "band, pooled 0.953 and 0.718 (see docs/fusion.md)", strict=False)
 @pytest.mark.parametrize("trolley", [2, 3, 4])
 def test_two_sigma_coverage_between_90_and_99_percent(runs, fused, trolley):
     for side in SIDES:
