@@ -66,6 +66,36 @@ def test_score_covariance_of_a_coloured_residual_matches_its_spread_over_draws()
     assert np.all(np.diag(mean) / np.diag(white) > 20.0)
 
 
+def test_score_covariance_counts_a_residual_that_repeats_every_lap_once():
+    """A residual that is one lap's coloured response (AR(1), phi 0.99; a lap of 2.5 s,
+    longer than the lags taken) repeated over four laps, plus white noise, under sensitivities that are not periodic: the covariance of
+    J^T r over 300 draws equals the mean of score_covariance given each sample's place on
+    the lap (to the draws' 8 %), and about four times what the residual's lags alone give
+    (which take the four laps for four independent draws)."""
+    rng = np.random.default_rng(6)
+    lap, laps, dt, phi = 2500, 4, 1e-3, 0.99
+    n = lap * laps
+    t = np.arange(n) * dt
+    lap_s = lap * dt                  # the sensitivities: the twin's response to the known road, periodic
+    J = np.vstack([np.column_stack([np.sin(2 * np.pi * 3 * t / lap_s) + 0.3 * np.sin(2 * np.pi * 0.9 * t),
+                                    np.cos(2 * np.pi * t / lap_s)])] * 2)
+    places = np.tile(np.arange(lap), 2 * laps)
+    scores, estimates, lags_only = [], [], []
+    for _ in range(300):
+        e = rng.standard_normal((lap, 2))
+        p = np.empty((lap, 2))
+        p[0] = e[0] / np.sqrt(1 - phi**2)
+        for k in range(1, lap):
+            p[k] = phi * p[k - 1] + e[k]
+        r = np.concatenate([np.tile(p[:, w], laps) for w in range(2)]) + rng.normal(0.0, 0.5, 2 * n)
+        scores.append(J.T @ r)
+        estimates.append(score_covariance(J, r, [n, n], dt, places=places, n_places=lap))
+        lags_only.append(score_covariance(J, r, [n, n], dt))
+    spread, mean = np.cov(np.array(scores).T), np.mean(estimates, axis=0)
+    assert np.allclose(np.diag(mean) / np.diag(spread), 1.0, atol=0.16), (np.diag(mean), np.diag(spread))
+    assert np.all(np.diag(spread) / np.diag(np.mean(lags_only, axis=0)) > 2.0)
+
+
 def test_score_covariance_of_a_white_residual_is_the_white_formula():
     rng = np.random.default_rng(8)
     J = rng.standard_normal((4000, 3))

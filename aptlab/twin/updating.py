@@ -127,6 +127,7 @@ class _Strokes:
                           if suspension_topic(i, s) in measured.topics] for i in trolleys}
         self.values = {n: on_time_base(t, measured.topics[n], "stroke_m")[self.keep]
                        for names in self.names.values() for n in names}
+        self.angle_rad = measured.topic(SHAFT_STATE).fields["angle_rad"][self.keep]
 
     def twin(self, modelled: RunLog) -> dict[str, np.ndarray]:
         topics = [n for names in self.names.values() for n in names]
@@ -137,6 +138,17 @@ class _Strokes:
         """The samples of each of trolley i's wheels in :meth:`response` (its finite
         measurements), in order."""
         return [int(np.isfinite(self.values[n]).sum()) for n in self.names[i]]
+
+    def places(self, i: int) -> tuple[np.ndarray, int]:
+        """Each sample of :meth:`residual` of trolley i as its place on the lap (the shaft
+        angle in steps of one sample at the window's median speed), and the places a lap has."""
+        step = float(np.median(np.abs(np.diff(self.angle_rad)))) if len(self.angle_rad) > 1 else 0.0
+        laps = abs(float(np.ptp(np.unwrap(self.angle_rad)))) / (2 * math.pi) if step > 0 else 0.0
+        if laps <= 1.0:                                 # no place seen twice
+            return np.zeros(sum(self.lengths(i)), dtype=int), 0
+        n_places = int(round(2 * math.pi / step))
+        place = (np.mod(self.angle_rad, 2 * math.pi) / (2 * math.pi) * n_places).astype(int) % n_places
+        return np.concatenate([place[np.isfinite(self.values[n])] for n in self.names[i]]), n_places
 
     def residual(self, i: int, twin: dict[str, np.ndarray]) -> np.ndarray:
         """Measured less twin stroke of trolley i, both wheels, each less its mean [m]."""
@@ -163,7 +175,8 @@ chassis heave near 1 Hz, its damping ratio 0.2-0.3, has decayed to a few per cen
 
 
 def score_covariance(J: np.ndarray, r: np.ndarray, lengths: Sequence[int], dt: float,
-                     max_lag_s: float = SCORE_MAX_LAG_S) -> np.ndarray:
+                     max_lag_s: float = SCORE_MAX_LAG_S, places: np.ndarray | None = None,
+                     n_places: int = 0) -> np.ndarray:
     r"""Covariance (p, p) of the score :math:`J^T r` when the residual is coloured.
 
     For an output-error fit whose residual :math:`v` is not white, the least-squares
@@ -176,19 +189,46 @@ def score_covariance(J: np.ndarray, r: np.ndarray, lengths: Sequence[int], dt: f
     after the other, ``lengths`` samples each; wheels of unequal length (a gap in one)
     are taken as uncorrelated with each other. For a white residual it is
     :math:`\sigma^2 J^T J`.
+
+    ``places`` (n,) is each sample's place on the lap (0 .. ``n_places`` - 1, by shaft
+    angle). A road the twin does not know is the same on every lap, and so is the
+    residual's response to it: that part does not average out over laps. The residual is split into its lap-periodic part
+    :math:`p_b` (its mean over the visits of place b) and the rest; the rest is taken as
+    above, and :math:`p` once, as one lap whose sensitivities are the sum over the
+    visits, :math:`\Psi_b = \sum_{t \in b} \psi(t)`, its covariances circular.
     """
     edges = np.cumsum([0, *lengths])
     parts = [(J[a:b], r[a:b]) for a, b in zip(edges[:-1], edges[1:])]
-    p = J.shape[1]
+    cross = len(set(lengths)) == 1
+    L = int(max_lag_s / dt)
+    if places is None or n_places < 2:
+        return _lagged_covariance(parts, L, cross)
+    folded, rest = [], []
+    for (Jw, rw), bw in zip(parts, (places[a:b] for a, b in zip(edges[:-1], edges[1:]))):
+        count = np.maximum(np.bincount(bw, minlength=n_places), 1)
+        periodic = np.bincount(bw, weights=rw, minlength=n_places) / count
+        folded.append((np.column_stack([np.bincount(bw, weights=Jw[:, a], minlength=n_places)
+                                        for a in range(Jw.shape[1])]), periodic))
+        rest.append((Jw, rw - periodic[bw]))
+    return _lagged_covariance(rest, L, cross) + _lagged_covariance(folded, L, cross, circular=True)
+
+
+def _lagged_covariance(parts: list[tuple[np.ndarray, np.ndarray]], max_lag: int, cross: bool,
+                       circular: bool = False) -> np.ndarray:
+    r""":math:`\sum_{w, u} \sum_\tau (1 - |\tau| / (L + 1)) R_{wu}(\tau) \sum_t
+    \psi_w(t) \psi_u(t + \tau)^T` over the (sensitivities, residual) ``parts``, lags to
+    ``max_lag`` samples (:func:`score_covariance`); ``circular`` for series that are one
+    period of a periodic one."""
+    p = parts[0][0].shape[1]
     M = np.zeros((p, p))
     for w, (Jw, rw) in enumerate(parts):
         for u, (Ju, ru) in enumerate(parts):
-            if len(rw) != len(ru) or (u != w and len(rw) == 0):
+            if len(rw) != len(ru) or (u != w and (not cross or len(rw) == 0)):
                 continue
             n = len(rw)
-            L = int(min(max_lag_s / dt, n - 1))
-            nfft = 1 << int(np.ceil(np.log2(2 * n)))
-            # c[tau] = sum_t x(t) y(t + tau), lags -L..L
+            L = int(min(max_lag, n - 1))
+            nfft = n if circular else 1 << int(np.ceil(np.log2(2 * n)))
+            # c[tau] = sum_t x(t) y(t + tau), lags -L..L (t + tau modulo n where circular)
             def corr(x, y):
                 c = np.fft.irfft(np.conj(np.fft.rfft(x, nfft)) * np.fft.rfft(y, nfft), nfft)
                 return np.concatenate([c[nfft - L:], c[:L + 1]])
@@ -196,7 +236,6 @@ def score_covariance(J: np.ndarray, r: np.ndarray, lengths: Sequence[int], dt: f
             weight = (1.0 - np.abs(lags) / (L + 1)) * corr(rw, ru) / n
             for a in range(p):
                 for b in range(p):
-                    # sum over tau of R_wu(tau) sum_t psi_w,a(t) psi_u,b(t + tau)
                     M[a, b] += float(weight @ corr(Jw[:, a], Ju[:, b]))
     return 0.5 * (M + M.T)
 
@@ -231,7 +270,7 @@ def update_twin(measured: RunLog, n_trolleys: int, simulate: Simulate, *,
     The standard deviations are those of the linearised least-squares fit whose
     residual is coloured (:func:`score_covariance`): a residual that is model error,
     not noise (the response to a road the twin does not know), is worth far fewer
-    samples than it has.
+    samples than it has, and its part that repeats every lap is worth one lap.
     """
     trolleys = [i for i in range(1, n_trolleys + 1)
                 if any(suspension_topic(i, s) in measured.topics for s in SIDES)]
@@ -299,7 +338,8 @@ def update_twin(measured: RunLog, n_trolleys: int, simulate: Simulate, *,
         sigma2 = max(best_rss[k] / n, 1e-18)
         A = J[k].T @ J[k] / sigma2 + np.eye(n_p) / PRIOR_LOG_SIGMA**2
         A_inv = np.linalg.inv(A)
-        M = score_covariance(J[k], residuals[k], strokes.lengths(i), dt)
+        places, n_places = strokes.places(i)
+        M = score_covariance(J[k], residuals[k], strokes.lengths(i), dt, places=places, n_places=n_places)
         cov = A_inv @ (M / sigma2**2 + np.eye(n_p) / PRIOR_LOG_SIGMA**2) @ A_inv
         fits.append(TrolleyFit(i, {p: float(math.exp(best[k, j])) for j, p in enumerate(PARAMETERS)},
                                {p: float(math.sqrt(cov[j, j])) for j, p in enumerate(PARAMETERS)},
