@@ -4,6 +4,7 @@ and tyre factors against a simulated rig whose factors are known."""
 import numpy as np
 
 from aptlab.pipeline import PipelineConfig, run_twin, update_run_twin
+from aptlab.runlog import SHAFT_STATE
 from aptlab.twin.scenario import scenario_from_dict, simulate_scenario
 from aptlab.twin.updating import score_covariance
 
@@ -31,8 +32,10 @@ def test_a_healthy_machine_costs_no_twin_run():
 
 def test_a_stiffer_spring_on_a_random_road_is_found_and_the_others_left_alone():
     """ISO 8608 class C/B roads (broadband), spring x1.2 on trolley 4 only."""
-    update, _ = update_of({"trolley": [{"trolley": 4, "spring_scale": 1.2}]})
+    update, modelled = update_of({"trolley": [{"trolley": 4, "spring_scale": 1.2}]})
     assert update.consistent == [1, 2, 3]
+    # the updated twin covers the whole run, to its last sample, as the nominal one does
+    assert np.array_equal(update.modelled.topic(SHAFT_STATE).t_ns, modelled.topic(SHAFT_STATE).t_ns)
     (fit,) = update.fits
     assert fit.trolley == 4
     got = [fit.factors[k] for k in ("damper_scale", "spring_scale", "tyre_stiffness_scale")]

@@ -275,9 +275,14 @@ def update_twin(measured: RunLog, n_trolleys: int, simulate: Simulate, *,
     trolleys = [i for i in range(1, n_trolleys + 1)
                 if any(suspension_topic(i, s) in measured.topics for s in SIDES)]
     span = measured.span_ns
-    run_s = (span[1] - span[0]) * 1e-9 if span else 0.0
+    if not trolleys or not span or span[1] <= span[0]:
+        return TwinUpdate([], 0, 0, 0.0)
+    dt = float(np.median(np.diff(measured.topic(SHAFT_STATE).t_ns))) * 1e-9
+    # the run lasts its span plus one sample, as its twin does (:func:`twin_of_run`): a
+    # window cut at the span would leave the updated twin one sample short of the run
+    run_s = (span[1] - span[0]) * 1e-9 + dt
     window_s = min(window_s, run_s)
-    if not trolleys or window_s <= skip_s + 1.0:
+    if window_s <= skip_s + 1.0:
         return TwinUpdate([], 0, 0, window_s)
     strokes = _Strokes(measured, trolleys, skip_s, window_s)
     base = baseline if baseline is not None else simulate((), window_s)
@@ -331,7 +336,6 @@ def update_twin(measured: RunLog, n_trolleys: int, simulate: Simulate, *,
             h = max(FINE_PERTURBATION, min(abs(PERTURBATION), float(np.abs(step).max())))
             J = _jacobian(strokes, simulate, best, window_s, [strokes.response(i, tw) for i in trolleys], -h)
             simulations += n_p
-    dt = float(np.median(np.diff(measured.topic(SHAFT_STATE).t_ns))) * 1e-9
     fits = []
     for k, i in enumerate(trolleys):
         n = len(residuals[k])
