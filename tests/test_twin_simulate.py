@@ -10,7 +10,8 @@ import pytest
 
 from aptlab import runlog as rl
 from aptlab.cli import main
-from aptlab.errors import ConfigError
+from aptlab.errors import ConfigError, InputError
+from aptlab.fusion.estimator import fuse
 from aptlab.logs import read_run
 from aptlab.twin.scenario import load_scenario, scenario_from_dict, simulate_scenario
 from aptlab.twin.sensors import SensorConfig
@@ -98,3 +99,28 @@ def test_real_rig_differs_from_model():
     z1 = log.topic("/trolley/1/suspension/left")["stroke_m"][-1]
     z2 = log.topic("/trolley/2/suspension/left")["stroke_m"][-1]
     assert abs(z2 - z1) > 1e-4                # the softer tyres let trolley 2 drop
+
+
+def test_a_run_that_starts_mid_lap_is_modelled_where_it_ran():
+    """A day's runs start wherever the last one stopped. A run started at 200 degrees logs
+    its shaft angle from there, and the twin of the run, which takes its start from the
+    log, meets the same road: on the same model and road its contact forces are the
+    simulated rig's. Started at station 0, the twin ran over shaft angles 0-2.8 rad where
+    the rig ran over 3.5-6.3 (the rough road of tests/test_fusion_estimator.py), and the
+    fusion of the two overflowed."""
+    from aptlab.twin.model_run import profiles_of, twin_of_run
+
+    scn = scenario_from_dict(dict(BASE, duration_s=2.0, start_angle_deg=200.0))
+    log = simulate_scenario(scn)
+    assert log.topic(rl.SHAFT_STATE)["angle_rad"][0] == pytest.approx(np.radians(200.0), abs=1e-9)
+    twin = twin_of_run(log, scn.facility, profiles_of(log, scn.facility))
+    for i in (1, 3):
+        truth = log.topic(rl.truth_contact_topic(i, "left"))["fz_N"]
+        model = twin.topic(rl.truth_contact_topic(i, "left"))["fz_N"]
+        assert np.std(truth[500:]) > 100.0                  # the road is felt
+        assert np.abs(model - truth).max() < 1.0, i
+    # the twin of another run (started at station 0) is refused in one line
+    at_station_0 = simulate_scenario(scenario_from_dict(dict(BASE, duration_s=2.0)))
+    elsewhere = twin_of_run(at_station_0, scn.facility, profiles_of(log, scn.facility))
+    with pytest.raises(InputError, match="shaft angles .* miss most of the run"):
+        fuse(log, elsewhere, scn.facility)

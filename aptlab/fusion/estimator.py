@@ -803,6 +803,10 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
     theta_m = measured.topic(SHAFT_STATE).fields["angle_rad"]
     theta_t = twin_topics[SHAFT_STATE].fields["angle_rad"]
     unmatched = (theta_m < theta_t.min()) | (theta_m > theta_t.max())
+    if unmatched.mean() > 0.5:
+        raise InputError(f"{modelled.source}: the twin's shaft angles {theta_t.min():.3f}-{theta_t.max():.3f} rad "
+                         f"miss most of the run's {theta_m.min():.3f}-{theta_m.max():.3f} rad; expected the "
+                         f"twin of this run")
 
     def twin(name: str, field_: str) -> np.ndarray:
         """The twin's field on the measured time base (aligned when asked: one array),

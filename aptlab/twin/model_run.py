@@ -104,7 +104,12 @@ def twin_of_run(runlog: rl.RunLog, facility: Facility, profiles: Mapping[str, ro
     if duration_s is not None:
         duration = min(duration, float(duration_s))
     schedule = schedule_of(runlog)
-    options = TwinOptions(dt_s=dt_s, start_at_speed=schedule.speed_mps[0] > 0.0, start_time_ns=int(span[0]))
+    # the twin starts where the run did: a day's runs start wherever the last one stopped,
+    # and a twin started at station 0 would meet the road half a lap away
+    shaft = runlog.topics.get(rl.SHAFT_STATE)
+    start_angle = float(shaft.fields["angle_rad"][0]) if shaft is not None and len(shaft) else 0.0
+    options = TwinOptions(dt_s=dt_s, start_at_speed=schedule.speed_mps[0] > 0.0, start_time_ns=int(span[0]),
+                          start_angle_rad=start_angle)
     steady = len(set(schedule.speed_mps)) == 1 and len(set(schedule.sideslip_rad)) == 1
     t_rev = 2.0 * math.pi * facility.geometry.track_radius_m / max(schedule.speed_mps[0], 1e-9)
     if steady and schedule.speed_mps[0] > 0.0 and duration > DEFAULT_SETTLE_S + t_rev:

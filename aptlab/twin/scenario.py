@@ -8,6 +8,7 @@
     duration_s = 60.0             # default; --duration overrides
     seed = 1                      # default; --seed overrides (ISO 8608 roads, sensor noise)
     start_time_ns = 1767225600000000000   # optional, UTC epoch [ns] of the first sample
+    start_angle_deg = 0.0         # optional, shaft angle at the first sample (from station 0)
     dt_s = 0.001                  # optional twin step [s]
     reuse = true                  # optional: a constant schedule uses steady reuse
 
@@ -68,7 +69,7 @@ from aptlab.units import DEG, KMH
 
 FORMAT_VERSION = 1
 _TOP = {"format_version", "name", "description", "duration_s", "seed", "start_time_ns", "dt_s",
-        "reuse", "facility", "schedule", "profiles", "sensors", "real"}
+        "reuse", "start_angle_deg", "facility", "schedule", "profiles", "sensors", "real"}
 _PATHS = {"inner": "left", "outer": "right"}
 
 
@@ -92,6 +93,7 @@ class Scenario:
     source: str
     base_dir: Path
     real_profile_tables: dict[str, dict[str, Any]] = field(default_factory=dict)   # [real.profiles]
+    start_angle_rad: float = 0.0     # shaft angle at the first sample
 
     def profiles(self, seed: int) -> dict[str, road.Profile]:
         """The designed wheel-path profiles by side (left = inner), built with ``seed``:
@@ -256,7 +258,8 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<scenario>",
         sensors=SensorConfig.from_dict(data.get("sensors"), real.geometry.n_trolleys,
                                        f"{source} [sensors]"),
         source=source, base_dir=base_dir or Path("."),
-        real_profile_tables={k: dict(v) for k, v in real_profiles.items()})
+        real_profile_tables={k: dict(v) for k, v in real_profiles.items()},
+        start_angle_rad=_num(data, "start_angle_deg", source, 0.0, -1e9, 1e9) * DEG)
     scn.real_profiles(seed)                 # validate the profile tables now
     return scn
 
@@ -296,7 +299,7 @@ def simulate_scenario(scenario: Scenario, *, seed: int | None = None,
     profiles = scenario.real_profiles(seed)
     sched = scenario.schedule
     options = TwinOptions(dt_s=scenario.dt_s, start_at_speed=sched.speed_mps[0] > 0.0,
-                          start_time_ns=scenario.start_time_ns)
+                          start_time_ns=scenario.start_time_ns, start_angle_rad=scenario.start_angle_rad)
     fac = scenario.real_facility
     t_rev = 2.0 * math.pi * fac.geometry.track_radius_m / max(sched.speed_mps[0], 1e-9)
     if scenario.reuse and scenario.is_steady and duration > DEFAULT_SETTLE_S + t_rev:

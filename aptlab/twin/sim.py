@@ -161,6 +161,9 @@ class TwinOptions:
         integrator, bearing deflection preset) rather than at rest.
     start_time_ns : int
         Timestamp of the first sample [ns since the Unix epoch].
+    start_angle_rad : float
+        Shaft angle at the first sample [rad, unwrapped, from station 0]: where on the
+        track the run starts, so that each wheel meets the road a logged run met.
     shaft_sensor : bool
         Also record pybullet's own joint reaction at the shaft (``/twin/shaft/reaction``),
         an independent check of the shaft moments; costs some speed.
@@ -170,6 +173,7 @@ class TwinOptions:
     record_every: int = 1
     start_at_speed: bool = True
     start_time_ns: int = 0
+    start_angle_rad: float = 0.0
     shaft_sensor: bool = False
 
 
@@ -395,7 +399,7 @@ class Twin:
         a0 = schedule.sideslip_rad[0] if self.options.start_at_speed else 0.0
         R = fac.geometry.track_radius_m
         w0 = v0 / R
-        pb.resetJointState(self.body, idx.rotor, 0.0, w0, physicsClientId=c)
+        pb.resetJointState(self.body, idx.rotor, self.options.start_angle_rad, w0, physicsClientId=c)
         m_tot = fac.trolley.mass_kg
         k_total = fac.rail_bearings.horizontal_stiffness_N_per_m * self.geo.bearing_pos_m.shape[0]
         y0 = -m_tot * w0 * w0 * R / k_total      # bearings deflected by the centripetal force

@@ -74,7 +74,7 @@ def cache_key(facility: Facility, profiles: Mapping[str, Profile] | None, speed_
         "profiles": {side: _profile_fingerprint(profiles.get(side)) for side in rl.SIDES},
         "speed_mps": float(speed_mps), "sideslip_rad": float(sideslip_rad),
         "options": {"dt_s": options.dt_s, "record_every": options.record_every,
-                    "start_at_speed": options.start_at_speed},
+                    "start_at_speed": options.start_at_speed, "start_angle_rad": options.start_angle_rad},
         "settle_s": float(settle_s),
         "variations": [dataclasses.asdict(v) for v in variations],
     }
