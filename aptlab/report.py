@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from aptlab.runlog import parse_wheel_topic
 from aptlab.store import Store
 
 
@@ -126,10 +127,39 @@ def health_tables(store: Store, tonight: set[str]) -> tuple[pd.DataFrame, pd.Dat
         now = channels[channels.content_sha256.isin(tonight)].groupby(["topic", "field"]).model_nrmse.median()
         before = channels[~channels.content_sha256.isin(tonight)].groupby(["topic", "field"]).model_nrmse.median()
         both = pd.concat({"tonight": now, "earlier_median": before}, axis=1).dropna()
+        both = _with_shared_growth(both)
         both["ratio"] = both.tonight / both.earlier_median.clip(lower=1e-6)
-        grew = (both.tonight > RESIDUAL_GROWTH * both.earlier_median) & (both.tonight > RESIDUAL_FLOOR)
-        residuals = both[grew].sort_values("tonight", ascending=False).reset_index()
+        grew = ((both.tonight > RESIDUAL_GROWTH * both.earlier_median) & (both.tonight > RESIDUAL_FLOOR)
+                & ~(both.tonight <= RESIDUAL_GROWTH * both.shared_tonight))
+        residuals = both[grew].drop(columns="shared_tonight").sort_values("tonight", ascending=False).reset_index()
     return findings, residuals
+
+
+_ALL_TROLLEYS = {"hub": "/trolley/*/hub/*", "suspension": "/trolley/*/suspension/*", "tie_rod": "/trolley/*/tie_rod"}
+
+
+def _with_shared_growth(both: pd.DataFrame) -> pd.DataFrame:
+    """Residuals (tonight, earlier median; by topic and field) with what the trolleys
+    share told apart: per sensor kind and field seen on at least three trolleys, the
+    median over them tonight (``shared_tonight``; NaN elsewhere) and a row of its own
+    (topic ``/trolley/*/hub/*`` and so on, medians tonight and earlier). A channel is
+    its trolley's finding only above :data:`RESIDUAL_GROWTH` times that median. The
+    shaft couples the trolleys: a damper worn to 30 % on one makes the shaft speed
+    ripple, and every wheel's fx then leaves 5.1-5.5 % unexplained, against 65-380 %
+    on the worn trolley's own channels."""
+    rows = both.reset_index()
+    rows["shared_tonight"] = float("nan")
+    parsed = [parse_wheel_topic(t) for t in rows.topic]
+    rows["kind"] = [p[0] if p else None for p in parsed]
+    rows["trolley"] = [p[1] if p else None for p in parsed]
+    shared = []
+    for (kind, field), group in rows[rows.kind.isin(list(_ALL_TROLLEYS))].groupby(["kind", "field"]):
+        if group.trolley.nunique() >= 3:
+            rows.loc[group.index, "shared_tonight"] = group.tonight.median()
+            shared.append({"topic": _ALL_TROLLEYS[kind], "field": field, "tonight": group.tonight.median(),
+                           "earlier_median": group.earlier_median.median(), "shared_tonight": float("nan")})
+    out = pd.concat([rows.drop(columns=["kind", "trolley"]), pd.DataFrame(shared)], ignore_index=True)
+    return out.set_index(["topic", "field"])
 
 
 FACTOR_TOLERANCE = 0.15
