@@ -43,6 +43,9 @@ def test_a_worn_damper_and_a_dead_channel_show_in_the_report(tmp_path):
     grown = {t for t in residuals.topic}
     assert {"/trolley/3/hub/left", "/trolley/3/hub/right"} <= grown
     assert not any(t.startswith(("/trolley/2/", "/trolley/4/")) for t in grown)
+    # what every trolley shows alike is the shaft's coupling: one row, not each trolley's
+    shared = residuals[residuals.topic == "/trolley/*/hub/*"]
+    assert list(shared.field) == ["fx_N"] and shared.tonight.iloc[0] < 0.1
     dead_rows = findings[(findings.topic == hub_topic(1, "left")) & (findings.field == "fx_N")]
     assert len(dead_rows) and dead_rows.what.str.contains("stuck|constant").any()
     html = open(summary.report).read()

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from aptlab import runlog as rl
+from aptlab.align import AngleMatch
 from aptlab.cli import main
 from aptlab.errors import ConfigError, InputError
 from aptlab.fusion.estimator import fuse
@@ -112,15 +113,66 @@ def test_a_run_that_starts_mid_lap_is_modelled_where_it_ran():
 
     scn = scenario_from_dict(dict(BASE, duration_s=2.0, start_angle_deg=200.0))
     log = simulate_scenario(scn)
-    assert log.topic(rl.SHAFT_STATE)["angle_rad"][0] == pytest.approx(np.radians(200.0), abs=1e-9)
+    # it had been running before (TwinOptions.pre_roll_s), its speed held to 3e-5 rad in 8 s
+    assert log.topic(rl.SHAFT_STATE)["angle_rad"][0] == pytest.approx(np.radians(200.0), abs=1e-3)
     twin = twin_of_run(log, scn.facility, profiles_of(log, scn.facility))
+    match = AngleMatch(log, twin)
     for i in (1, 3):
         truth = log.topic(rl.truth_contact_topic(i, "left"))["fz_N"]
-        model = twin.topic(rl.truth_contact_topic(i, "left"))["fz_N"]
+        model = match.field(twin.topic(rl.truth_contact_topic(i, "left")), "fz_N")
         assert np.std(truth[500:]) > 100.0                  # the road is felt
-        assert np.abs(model - truth).max() < 1.0, i
+        assert np.abs(model - truth)[1:].max() < 0.01, i      # the first sample: before the twin's
     # the twin of another run (started at station 0) is refused in one line
     at_station_0 = simulate_scenario(scenario_from_dict(dict(BASE, duration_s=2.0)))
     elsewhere = twin_of_run(at_station_0, scn.facility, profiles_of(log, scn.facility))
     with pytest.raises(InputError, match="shaft angles .* miss most of the run"):
         fuse(log, elsewhere, scn.facility)
+
+
+def test_a_log_that_begins_at_speed_comes_from_a_rig_that_had_been_running():
+    """A log cut out of a longer run begins in the rig's periodic state; its twin, rolled
+    for ``DEFAULT_SETTLE_S`` before the first sample (``TwinOptions.pre_roll_s``), is in
+    it too, where a twin started from its preset state at the first sample is not: in the
+    first second fz within 0.35 N of the truth, against 2.8 kN."""
+    from aptlab.twin.model_run import profiles_of, twin_of_run
+    from aptlab.twin.sim import Twin, TwinOptions
+
+    scn = scenario_from_dict(dict(BASE, duration_s=4.0))
+    whole = simulate_scenario(scn)
+    t0 = whole.span_ns[0] + 2_000_000_000
+    log = whole.window(t0)
+    setpoint = whole.topic(rl.SETPOINT)
+    log.topics[rl.SETPOINT] = rl.Topic(rl.SETPOINT, np.array([t0]), {k: v[:1] for k, v in setpoint.fields.items()})
+    profiles = profiles_of(log, scn.facility)
+    twin = twin_of_run(log, scn.facility, profiles)
+    theta0 = float(log.topic(rl.SHAFT_STATE)["angle_rad"][0])
+    with Twin(scn.facility, profiles, TwinOptions(start_time_ns=t0, start_angle_rad=theta0)) as preset:
+        at_preset = preset.run(2.0, scn.schedule)
+    name = rl.truth_contact_topic(1, "left")
+    truth = log.topic(name)["fz_N"][1:1000]
+    rolled = AngleMatch(log, twin).field(twin.topic(name), "fz_N")[1:1000]
+    started = AngleMatch(log, at_preset).field(at_preset.topic(name), "fz_N")[1:1000]
+    err_rolled, err_started = np.abs(rolled - truth).max(), np.abs(started - truth).max()
+    assert err_rolled < 5.0 and err_started > 100 * err_rolled, (err_rolled, err_started)
+
+
+def test_the_twin_follows_a_logged_ramp_and_a_logged_step():
+    """The DAQ sends the setpoint when it changes: every sample of a ramp. The start-stop
+    scenario ramps from rest at 1 s; the twin of its first 3 s has the ramp as one
+    straight segment and turns with the rig (it had a hold at 0 and stood still while
+    the setpoint was logged at the knots only). A change after a hold is a step."""
+    from aptlab.twin.model_run import schedule_of, twin_of_run, profiles_of
+
+    scn = load_scenario(Path(__file__).parents[1] / "data" / "scenarios" / "start_stop.toml")
+    log = simulate_scenario(scn, duration_s=3.0)
+    schedule = schedule_of(log)
+    assert np.allclose(schedule.t_s, [0.0, 1.0, 2.999]) and schedule.speed_mps[:2] == (0.0, 0.0)
+    assert schedule.speed_mps[2] == pytest.approx(scn.schedule.at(2.999)[0], rel=1e-12)
+    twin = twin_of_run(log, scn.facility, profiles_of(log, scn.facility))
+    end = [t.topic(rl.SHAFT_STATE)["angle_rad"][-1] for t in (log, twin)]
+    assert end[0] > 0.05 and end[1] == pytest.approx(end[0], rel=1e-3)
+    t0 = log.span_ns[0]
+    stepped = rl.RunLog(topics={rl.SETPOINT: rl.Topic(rl.SETPOINT, t0 + np.array([0, 5_000_000_000]), {
+        "speed_mps": np.array([2.0, 3.0]), "sideslip_rad": np.zeros(2), "load_N": np.full(2, 1e5)})})
+    assert schedule_of(stepped).t_s == pytest.approx((0.0, 4.999, 5.0))
+    assert schedule_of(stepped).speed_mps == (2.0, 2.0, 3.0)

@@ -76,6 +76,10 @@ def test_cache_by_content_hash(tmp_path, monkeypatch):
                           cache_dir=tmp_path)
     for name in a.topics:
         assert a.topic(name).equals(b.topic(name)), name
+    # a run that starts at another time takes the revolution on its own clock
+    later = steady.steady_run(FAC, profiles, fast, 0.0, 5.0, settle_s=0.2, cache_dir=tmp_path,
+                              options=TwinOptions(record_every=10, start_time_ns=10**18))
+    assert later.topic(rl.SHAFT_STATE).t_ns[0] == 10**18 and later.topic(rl.SETPOINT).t_ns[0] == 10**18
     assert a.other_metadata["aptlab.twin.steady"] == b.other_metadata["aptlab.twin.steady"]
     assert len(a.topic(rl.SHAFT_STATE)) == 500
     key = steady.cache_key(FAC, profiles, fast, 0.0, opts, 0.2)
@@ -94,3 +98,26 @@ def test_a_flat_road_revolution_is_judged_against_its_load():
         with Twin(FAC, None) as twin:
             log = twin.run(settle_s + T_REV, Schedule.constant(V, 3.0 * DEG))
         assert (steady.periodicity_nrmse(log, settle_s) < 5e-3) == periodic, settle_s
+
+
+def test_a_run_that_had_been_running_is_the_settled_revolution_from_its_first_sample(tmp_path, monkeypatch):
+    """With ``pre_roll_s`` no sample is of the start: every one is the cached
+    revolution's at its shaft angle, the angle running from ``start_angle_rad``, and runs
+    from any start angle share one simulated revolution."""
+    fast = 30.0
+    profiles = {"left": _inner(0.005)}
+    plain = steady.steady_run(FAC, profiles, fast, 0.0, 5.0, settle_s=0.2, cache_dir=tmp_path,
+                              options=TwinOptions(record_every=10))
+    th_plain = plain.topic(rl.SHAFT_STATE)["angle_rad"]
+    k = 300                                              # extended: past the 2.3 s simulated
+    monkeypatch.setattr(steady, "Twin", None)            # no simulation from here on
+    for start in (th_plain[k], th_plain[k] + 40 * 2 * np.pi):
+        rolled = steady.steady_run(FAC, profiles, fast, 0.0, 5.0, settle_s=0.2, cache_dir=tmp_path,
+                                   options=TwinOptions(record_every=10, start_angle_rad=start, pre_roll_s=8.0))
+        theta = rolled.topic(rl.SHAFT_STATE)["angle_rad"]
+        assert theta[0] == start and len(theta) == len(th_plain)
+        assert np.allclose(theta[:-k] - start, th_plain[k:] - th_plain[k], atol=1e-9)
+        for name, field in ((rl.truth_contact_topic(1, "left"), "fz_N"), (rl.suspension_topic(3, "left"), "stroke_m")):
+            ref = plain.topic(name)[field][k:]
+            assert np.allclose(rolled.topic(name)[field][:-k], ref, atol=1e-6 * np.ptp(ref)), (start, name)
+    assert len(list(tmp_path.glob("*.npz"))) == 1

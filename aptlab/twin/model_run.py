@@ -29,11 +29,18 @@ SCENARIO_ATTACHMENT = "scenario.toml"
 _PATHS = {"inner": "left", "outer": "right"}
 
 
-def schedule_of(runlog: rl.RunLog) -> Schedule:
-    """The setpoint schedule of a run: steps at the logged setpoint times.
+RAMP_GAP_S = 2e-3
+"""Setpoints sent closer than this [s] are one ramp (the DAQ sends a ramping setpoint
+at every sample); a setpoint after a longer hold is a step."""
 
-    A setpoint holds until the next one (the DAQ sends it when it changes); a step is
-    two knots 1 ms apart, the twin's controller ramps through them.
+
+def schedule_of(runlog: rl.RunLog) -> Schedule:
+    """The setpoint schedule of a run from its logged setpoints.
+
+    A setpoint holds until the next one (the DAQ sends it when it changes): a change
+    after a hold is a step, two knots 1 ms apart, which the twin's controller ramps
+    through; setpoints sent at every sample (:data:`RAMP_GAP_S`) are a ramp, a knot
+    each, and knots on one straight line are merged.
     """
     top = runlog.topics.get(rl.SETPOINT)
     start = (runlog.span_ns or (0, 0))[0]
@@ -41,24 +48,68 @@ def schedule_of(runlog: rl.RunLog) -> Schedule:
         raise InputError(f"{runlog.source}: no {rl.SETPOINT} topic: the twin needs the run's setpoints")
     t = (top.t_ns - start) * 1e-9
     v, a = top.fields["speed_mps"], top.fields["sideslip_rad"]
-    knots_t, knots_v, knots_a = [0.0], [float(v[0])], [float(a[0])]
-    for tk, vk, ak in zip(t[1:], v[1:], a[1:]):
-        if tk <= knots_t[-1] + 2e-3 or (vk == knots_v[-1] and ak == knots_a[-1]):
+    knots = [(0.0, float(v[0]), float(a[0]))]
+    sent = float(t[0])
+    for tk, vk, ak in zip(t[1:].tolist(), v[1:].tolist(), a[1:].tolist()):
+        if (vk, ak) == knots[-1][1:]:
+            sent = tk
             continue
-        knots_t += [float(tk) - 1e-3, float(tk)]
-        knots_v += [knots_v[-1], float(vk)]
-        knots_a += [knots_a[-1], float(ak)]
-    return Schedule(tuple(knots_t), tuple(knots_v), tuple(knots_a))
+        if tk - sent > RAMP_GAP_S and tk - 1e-3 > knots[-1][0] + 1e-9:
+            knots.append((tk - 1e-3, *knots[-1][1:]))          # held until the step
+        if tk > knots[-1][0] + 1e-9:
+            knots.append((tk, vk, ak))
+        sent = tk
+    merged = [knots[0]]
+    for j in range(1, len(knots) - 1):                    # drop knots inside a straight ramp
+        (t0, *y0), (t1, *y1), (t2, *y2) = merged[-1], knots[j], knots[j + 1]
+        u = (t1 - t0) / (t2 - t0)
+        if not all(math.isclose(b, p + u * (q - p), rel_tol=1e-9, abs_tol=1e-12) for p, b, q in zip(y0, y1, y2)):
+            merged.append(knots[j])
+    merged += knots[1:][-1:]
+    return Schedule(*(tuple(col) for col in zip(*merged)))
 
 
-def scenario_attachment(name: str, seed: int, profile_tables: Mapping[str, Mapping[str, Any]]) -> bytes:
-    """The ``scenario.toml`` a simulated run carries: its name, seed and road tables,
-    enough for :func:`profiles_of` to rebuild the same road."""
-    lines = [f"name = {cfg.toml_value(name)}", f"seed = {int(seed)}"]
+def scenario_attachment(name: str, seed: int, profile_tables: Mapping[str, Mapping[str, Any]],
+                        start_angle_rad: float = 0.0) -> bytes:
+    """The ``scenario.toml`` a simulated run carries: its name, seed, road tables and
+    start angle, enough for :func:`profiles_of` to rebuild the same road and for
+    :func:`twin_of_run` to start where the simulator did."""
+    lines = [f"name = {cfg.toml_value(name)}", f"seed = {int(seed)}",
+             f"start_angle_rad = {float(start_angle_rad)!r}"]
     for path, table in profile_tables.items():
         lines.append(f"\n[profiles.{path}]")
         lines.append(cfg.to_toml(dict(table)).strip())
     return ("\n".join(lines) + "\n").encode()
+
+
+def _scenario_of(runlog: rl.RunLog) -> dict[str, Any] | None:
+    """The run's scenario attachment as a table, None without one."""
+    data = runlog.attachments.get(SCENARIO_ATTACHMENT)
+    if data is None:
+        return None
+    try:
+        return tomllib.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"{runlog.source}: attachment {SCENARIO_ATTACHMENT} is not TOML ({exc})") from None
+
+
+START_MATCH_RAD = 1e-2
+"""A simulated run whose first logged shaft angle is within this of its scenario's start
+angle [rad] began where the scenario did (after its pre-roll the log starts about half
+a step of angle further): its twin starts at the scenario's angle, as the simulator
+did, and a nominal twin reproduces a healthy simulated rig exactly."""
+
+
+def start_angle_of(runlog: rl.RunLog) -> float:
+    """Where the twin of a run starts [rad]: the log's first shaft angle, or its
+    scenario's start angle when the log begins there (:data:`START_MATCH_RAD`)."""
+    shaft = runlog.topics.get(rl.SHAFT_STATE)
+    logged = float(shaft.fields["angle_rad"][0]) if shaft is not None and len(shaft) else 0.0
+    scenario = _scenario_of(runlog) or {}
+    planned = scenario.get("start_angle_rad")
+    if isinstance(planned, (int, float)) and abs(float(planned) - logged) < START_MATCH_RAD:
+        return float(planned)
+    return logged
 
 
 def profiles_of(runlog: rl.RunLog, facility: Facility,
@@ -66,12 +117,8 @@ def profiles_of(runlog: rl.RunLog, facility: Facility,
     """Road profiles by side: the run's scenario attachment, else ``tables``
     (``{"inner": {...}, "outer": {...}}``, :func:`aptlab.road.profile_from_config`), else flat."""
     seed = 0
-    data = runlog.attachments.get(SCENARIO_ATTACHMENT)
-    if data is not None:
-        try:
-            scenario = tomllib.loads(data.decode("utf-8"))
-        except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise ConfigError(f"{runlog.source}: attachment {SCENARIO_ATTACHMENT} is not TOML ({exc})") from None
+    scenario = _scenario_of(runlog)
+    if scenario is not None:
         tables = scenario.get("profiles", {})
         seed = int(scenario.get("seed", 0))
     tables = tables or {}
@@ -106,10 +153,11 @@ def twin_of_run(runlog: rl.RunLog, facility: Facility, profiles: Mapping[str, ro
     schedule = schedule_of(runlog)
     # the twin starts where the run did: a day's runs start wherever the last one stopped,
     # and a twin started at station 0 would meet the road half a lap away
-    shaft = runlog.topics.get(rl.SHAFT_STATE)
-    start_angle = float(shaft.fields["angle_rad"][0]) if shaft is not None and len(shaft) else 0.0
-    options = TwinOptions(dt_s=dt_s, start_at_speed=schedule.speed_mps[0] > 0.0, start_time_ns=int(span[0]),
-                          start_angle_rad=start_angle)
+    start_angle = start_angle_of(runlog)
+    # a log that begins at speed comes from a rig that had been running: so does its twin
+    at_speed = schedule.speed_mps[0] > 0.0
+    options = TwinOptions(dt_s=dt_s, start_at_speed=at_speed, start_time_ns=int(span[0]),
+                          start_angle_rad=start_angle, pre_roll_s=DEFAULT_SETTLE_S if at_speed else 0.0)
     steady = len(set(schedule.speed_mps)) == 1 and len(set(schedule.sideslip_rad)) == 1
     t_rev = 2.0 * math.pi * facility.geometry.track_radius_m / max(schedule.speed_mps[0], 1e-9)
     if steady and schedule.speed_mps[0] > 0.0 and duration > DEFAULT_SETTLE_S + t_rev:

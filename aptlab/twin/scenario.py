@@ -9,6 +9,8 @@
     seed = 1                      # default; --seed overrides (ISO 8608 roads, sensor noise)
     start_time_ns = 1767225600000000000   # optional, UTC epoch [ns] of the first sample
     start_angle_deg = 0.0         # optional, shaft angle at the first sample (from station 0)
+                                  # a run that begins at speed had been running: 8 s before
+                                  # its first sample are simulated and dropped
     dt_s = 0.001                  # optional twin step [s]
     reuse = true                  # optional: a constant schedule uses steady reuse
 
@@ -298,8 +300,10 @@ def simulate_scenario(scenario: Scenario, *, seed: int | None = None,
         raise InputError(f"duration = {duration_s!r}; expected a positive number of seconds")
     profiles = scenario.real_profiles(seed)
     sched = scenario.schedule
-    options = TwinOptions(dt_s=scenario.dt_s, start_at_speed=sched.speed_mps[0] > 0.0,
-                          start_time_ns=scenario.start_time_ns, start_angle_rad=scenario.start_angle_rad)
+    at_speed = sched.speed_mps[0] > 0.0              # the rig had been running: no start transient
+    options = TwinOptions(dt_s=scenario.dt_s, start_at_speed=at_speed, start_time_ns=scenario.start_time_ns,
+                          start_angle_rad=scenario.start_angle_rad,
+                          pre_roll_s=DEFAULT_SETTLE_S if at_speed else 0.0)
     fac = scenario.real_facility
     t_rev = 2.0 * math.pi * fac.geometry.track_radius_m / max(sched.speed_mps[0], 1e-9)
     if scenario.reuse and scenario.is_steady and duration > DEFAULT_SETTLE_S + t_rev:
@@ -319,5 +323,6 @@ def simulate_scenario(scenario: Scenario, *, seed: int | None = None,
                                           "seed": str(seed), "duration_s": repr(duration),
                                           "coupling": fac.suspension.coupling}}
     log = apply_sensors(log, scenario.sensors, seed)
-    log.attachments[SCENARIO_ATTACHMENT] = scenario_attachment(scenario.name, seed, scenario.profile_tables)
+    log.attachments[SCENARIO_ATTACHMENT] = scenario_attachment(scenario.name, seed, scenario.profile_tables,
+                                                                scenario.start_angle_rad)
     return log

@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from itertools import chain
 from typing import Callable, Mapping, Sequence
 
@@ -164,6 +164,12 @@ class TwinOptions:
     start_angle_rad : float
         Shaft angle at the first sample [rad, unwrapped, from station 0]: where on the
         track the run starts, so that each wheel meets the road a logged run met.
+    pre_roll_s : float
+        With ``start_at_speed``, run this long [s] at the first knot before the first
+        sample, from that much track earlier, and record from there: a log that begins
+        at speed comes from a rig that had been running, without the start transient
+        of a preset state (on the rough road 12 kN of fz in its first second, decaying
+        about 3x a second: 1 N after 8 s).
     shaft_sensor : bool
         Also record pybullet's own joint reaction at the shaft (``/twin/shaft/reaction``),
         an independent check of the shaft moments; costs some speed.
@@ -174,6 +180,7 @@ class TwinOptions:
     start_at_speed: bool = True
     start_time_ns: int = 0
     start_angle_rad: float = 0.0
+    pre_roll_s: float = 0.0
     shaft_sensor: bool = False
 
 
@@ -389,8 +396,28 @@ class Twin:
         if not (duration_s > 0.0 and math.isfinite(duration_s)):
             raise InputError(f"duration_s = {duration_s}; expected a positive number of seconds")
         schedule = schedule or Schedule.constant(0.0)
-        rec = _Recorder.run(self, duration_s, schedule)
-        return rec
+        opt = self.options
+        if not (opt.start_at_speed and opt.pre_roll_s > 0.0):
+            return _Recorder.run(self, duration_s, schedule)
+        sample_dt = opt.dt_s * opt.record_every
+        pre = round(opt.pre_roll_s / sample_dt) * sample_dt
+        rolled = Schedule((0.0,) + tuple(pre + t for t in schedule.t_s), schedule.speed_mps[:1] + schedule.speed_mps,
+                          schedule.sideslip_rad[:1] + schedule.sideslip_rad)
+        self.options = replace(
+            opt, pre_roll_s=0.0, start_time_ns=opt.start_time_ns - int(round(pre * NS_PER_S)),
+            start_angle_rad=opt.start_angle_rad - schedule.speed_mps[0] / self.facility.geometry.track_radius_m * pre)
+        try:
+            log = _Recorder.run(self, pre + duration_s, rolled)
+        finally:
+            self.options = opt
+        log = log.window(opt.start_time_ns)
+        n_pre = int(round(pre / sample_dt))                  # the setpoints from the first sample
+        sent = setpoint_times(rolled, n_pre + len(log.topic(rl.SHAFT_STATE)), sample_dt, first=n_pre)
+        sv, sa = rolled.at(sent)
+        log.topics[rl.SETPOINT] = rl.Topic(rl.SETPOINT, log.topic(rl.SHAFT_STATE).t_ns[0] + np.round(
+            (sent - pre) * NS_PER_S).astype(np.int64), {"speed_mps": sv, "sideslip_rad": sa,
+                                                        "load_N": np.full(len(sent), self.facility.trolley.static_load_N)})
+        return log
 
     # internal: set the initial state at the first knot
     def _initial_state(self, schedule: Schedule) -> _State:
@@ -862,6 +889,15 @@ def _interp2(x, xp, fa, fb):
     return (fa[hi] - fa[lo]) / dx * d + fa[lo], (fb[hi] - fb[lo]) / dx * d + fb[lo]
 
 
+def setpoint_times(schedule: Schedule, n_samples: int, sample_dt_s: float, first: int = 0) -> np.ndarray:
+    """Times [s] of the samples from ``first`` at which a DAQ sends the setpoint: the
+    first, and every one whose speed or sideslip differs from the sample before."""
+    t = np.arange(first, n_samples) * sample_dt_s
+    sv, sa = schedule.at(t)
+    changed = np.r_[True, (np.diff(sv) != 0.0) | (np.diff(sa) != 0.0)]
+    return t[changed]
+
+
 def _topics(twin: Twin, buf: _Buffers, schedule: Schedule, n_rec: int,
             sample_dt_s: float) -> rl.RunLog:
     """All topics from the recorded states, vectorized over samples."""
@@ -908,13 +944,13 @@ def _topics(twin: Twin, buf: _Buffers, schedule: Schedule, n_rec: int,
         rc = buf.reaction
         add("/twin/shaft/reaction", {"fx_N": rc[:, 0], "fy_N": rc[:, 1], "fz_N": rc[:, 2],
                                      "mx_Nm": rc[:, 3], "my_Nm": rc[:, 4], "mz_Nm": rc[:, 5]})
-    # setpoints: at the start and at every knot inside the run
-    t_end = (n_rec - 1) * sample_dt_s
-    knots = [t for t in schedule.t_s if t <= t_end] or [0.0]
-    sv, sa = schedule.at(np.asarray(knots))
+    # setpoints as the DAQ sends them: at the start and whenever they change (every
+    # sample of a ramp: :func:`aptlab.twin.model_run.schedule_of` rebuilds the ramp)
+    sent = setpoint_times(schedule, n_rec, sample_dt_s)
+    sv, sa = schedule.at(sent)
     add(rl.SETPOINT, {"speed_mps": sv, "sideslip_rad": sa,
-                      "load_N": np.full(len(knots), fac.trolley.static_load_N)},
-        opt.start_time_ns + np.round(np.asarray(knots) * NS_PER_S).astype(np.int64))
+                      "load_N": np.full(len(sent), fac.trolley.static_load_N)},
+        opt.start_time_ns + np.round(sent * NS_PER_S).astype(np.int64))
     # wheels
     ty = buf.tyre
     fz, fx, fy, mz, myr = ty[:, 0], ty[:, 1], ty[:, 2], ty[:, 3], ty[:, 4]

@@ -131,8 +131,12 @@ def simulate_revolution(facility: Facility, profiles: Mapping[str, Profile] | No
     path = None
     if cache_dir is not None:
         path = Path(cache_dir) / f"{key}.npz"
-        if path.exists():
-            return _load(path, facility), settle_s
+        if path.exists():                        # simulated for a run that may have started at another time
+            log = _load(path, facility)
+            shift = options.start_time_ns - int(log.topic(rl.SHAFT_STATE).t_ns[0])
+            for name, top in log.topics.items():
+                log.topics[name] = rl.Topic(name, top.t_ns + shift, top.fields)
+            return log, settle_s
     with Twin(facility, profiles, options, variations) as twin:
         log = twin.run(settle_s + t_rev, Schedule.constant(speed_mps, sideslip_rad))
     log.other_metadata["aptlab.twin.steady"] = {
@@ -173,11 +177,14 @@ def periodicity_nrmse(log: rl.RunLog, rev_start_s: float, window_s: float = 0.5)
 
 
 def extend_by_angle(log: rl.RunLog, rev_start_s: float, duration_s: float,
-                    sample_dt_s: float, topics: Iterable[str] | None = None) -> rl.RunLog:
+                    sample_dt_s: float, topics: Iterable[str] | None = None,
+                    start_angle_rad: float | None = None) -> rl.RunLog:
     """Extend a simulated log's last revolution over ``duration_s`` [s] by shaft angle.
 
     Samples up to the end of the simulation are the simulated ones; later samples take
-    the values of the last revolution at the same shaft angle modulo 2 pi.
+    the values of the last revolution at the same shaft angle modulo 2 pi. With
+    ``start_angle_rad`` every sample takes them, the shaft angle running from there at
+    the revolution's mean speed: a run that had been running before its first sample.
 
     Parameters
     ----------
@@ -189,6 +196,8 @@ def extend_by_angle(log: rl.RunLog, rev_start_s: float, duration_s: float,
         Length and sample step of the output [s].
     topics : iterable of str, optional
         Topics to extend (default: all but ``/control/setpoint``, which is copied).
+    start_angle_rad : float, optional
+        Shaft angle of the first sample [rad]; None: the simulation's own start.
     """
     shaft = log.topic(rl.SHAFT_STATE)
     t0_ns = int(shaft.t_ns[0])
@@ -204,8 +213,12 @@ def extend_by_angle(log: rl.RunLog, rev_start_s: float, duration_s: float,
     t_out = np.arange(n_out) * sample_dt_s
     t_out_ns = t0_ns + np.round(t_out * NS_PER_S).astype(np.int64)
     # angle of every output sample past the simulation; its phase in the revolution
-    late = t_out > t_sim[-1] + 1e-12
-    th_late = theta[-1] + omega * (t_out[late] - t_sim[-1])
+    if start_angle_rad is None:
+        late = t_out > t_sim[-1] + 1e-12
+        th_late = theta[-1] + omega * (t_out[late] - t_sim[-1])
+    else:
+        late = np.ones(n_out, dtype=bool)
+        th_late = start_angle_rad + omega * t_out
     phase = th_rev[0] + np.mod(th_late - th_rev[0], 2.0 * math.pi)
     # the revolution's angle axis, closed by one turn so every phase has a neighbour
     axis = np.concatenate([th_rev, [th_rev[0] + 2.0 * math.pi]])
@@ -242,6 +255,11 @@ def steady_run(facility: Facility, profiles: Mapping[str, Profile] | None, speed
                variations: Iterable[TrolleyVariation] = ()) -> rl.RunLog:
     """A steady run of ``duration_s`` [s]: simulated start and one revolution, extended.
 
+    With ``options.pre_roll_s`` (a run that had been running before its first sample,
+    :class:`~aptlab.twin.TwinOptions`) no sample is of the start: every one is the last
+    revolution's at its shaft angle, from ``options.start_angle_rad``, and the simulated
+    revolution is the same (and cached once) wherever the run starts.
+
     Parameters
     ----------
     facility, profiles :
@@ -267,8 +285,10 @@ def steady_run(facility: Facility, profiles: Mapping[str, Profile] | None, speed
     RunLog
     """
     options = options or TwinOptions()
+    rolling = options.start_at_speed and options.pre_roll_s > 0.0
+    simulated = dataclasses.replace(options, pre_roll_s=0.0, start_angle_rad=0.0) if rolling else options
     log, rev_start = simulate_revolution(facility, profiles, speed_mps, sideslip_rad,
-                                         options=options, settle_s=settle_s,
+                                         options=simulated, settle_s=settle_s,
                                          cache_dir=cache_dir, variations=variations)
     return extend_by_angle(log, rev_start, duration_s, options.dt_s * options.record_every,
-                           topics)
+                           topics, options.start_angle_rad if rolling else None)
