@@ -127,12 +127,12 @@ def test_trolleys_without_hub_transducers_meet_the_targets(runs, fused, trolley)
 
 @pytest.mark.xfail(reason="issue 5: rough road: the update matches this rig to 0.1-1 N, inside "
                           "the discrepancy model's 1 N floors: coverage 1.000 everywhere; class "
-                          "C + A: fz 0.969-1.000 (trolley 3 0.969/0.979 inside, 2 and 4 "
-                          "0.996-1.000: one draw per trolley of the update's rate errors, "
-                          "constants of the run), fy 0.35-1.00 (trolley 2 0.35: the side force's "
-                          "wheel-hop part, 7.6 N, identified at its 1 N floor; trolleys 3-4 "
-                          "1.000); seeds 6-11 (session 8): 9 of 36 fz and 5 of 36 fy cells in "
-                          "band, pooled 0.953 and 0.718 (see docs/fusion.md)", strict=False)
+                          "C + A: fz 0.995-1.000 (one draw per trolley of the update's rate "
+                          "errors, constants of the run, each within 1.2 of its sigmas), fy "
+                          "0.35-1.00 (trolley 2 0.35: the side force's wheel-hop part, 7.6 N, "
+                          "identified at its 1 N floor; trolleys 3-4 1.000); seeds 6-11 (session "
+                          "10): 9 of 36 fz and 5 of 36 fy cells in band, pooled 0.978 and 0.621 "
+                          "(see docs/fusion.md)", strict=False)
 @pytest.mark.parametrize("trolley", [2, 3, 4])
 def test_two_sigma_coverage_between_90_and_99_percent(runs, fused, trolley):
     for side in SIDES:
@@ -148,15 +148,10 @@ def test_fz_sigma_covers_the_peak_loads(runs, fused, trolley):
     (:func:`rate_error_variance`): the 2-sigma coverage at the wheel's 5 % largest loads,
     those that make the damage (ESAL ~ P^4), is at least 0.90. With a sigma constant over
     the run it was 0.857 and 0.913 on class C's trolley 4, whose fz error is 320-336 N
-    there against 173-179 N over the run (its update's spring 0.962 for 1.0)."""
-    if trolley == 3:
-        _on_class_c(runs, "class C + A, trolley 3 (damper 0.5): the update's spring is 0.959 "
-                          "+- 0.023 (1.8 of its sigmas off; those sigmas are 1.25-1.6x too small "
-                          "under road the twin does not know, docs/fusion.md): at the peak loads "
-                          "the fz error is 450 / 374 N rms against sigmas of 285 / 300 N, "
-                          "coverage 0.831 / 0.947. It was above 0.90 while the rig and its twin "
-                          "started from the same preset state, a start transient shared by both "
-                          "that a log beginning at speed does not have")
+    there against 173-179 N over the run (its update's spring 0.962 for 1.0). Trolley 3's
+    (damper 0.5) was 0.831 / 0.947 while the update's sigmas were those of the plain
+    sandwich, 1.3 times too small (:func:`~aptlab.twin.updating.debiased_score_covariance`);
+    0.978 / 0.993 now."""
     _, measured, _ = runs
     for side in SIDES:
         truth = measured.topic(truth_contact_topic(trolley, side)).fields["fz_N"][SKIP]
@@ -186,7 +181,7 @@ def test_rate_error_variance_has_its_closed_form():
 def test_nis_within_its_95_percent_band(fused):
     """Issue 5: the time-average NIS per measurement, on the part of the run the noise
     identification did not see, within its two-sided 95 % chi-square band: class C
-    1.0067 (band 0.9910-1.0090), the rough road 1.0003 (0.9918-1.0082). Over seeds 5-11
+    1.0073 (band 0.9910-1.0090), the rough road 1.0003 (0.9918-1.0082). Over seeds 5-11
     (not a test) four of seven inside on either (class C 0.983-1.021, the rough road
     0.978-1.004). With each R held at or above its sensor's noise as estimated, not down
     to ``FLOOR_SE_MARGIN`` of that estimate's standard errors below it, the rough road

@@ -2,11 +2,12 @@
 and tyre factors against a simulated rig whose factors are known."""
 
 import numpy as np
+import scipy.signal
 
 from aptlab.pipeline import PipelineConfig, run_twin, update_run_twin
 from aptlab.runlog import SHAFT_STATE
 from aptlab.twin.scenario import scenario_from_dict, simulate_scenario
-from aptlab.twin.updating import score_covariance
+from aptlab.twin.updating import debiased_score_covariance, score_covariance
 
 BASE = {
     "format_version": 1, "name": "update-test", "duration_s": 8.0, "seed": 5,
@@ -105,3 +106,34 @@ def test_score_covariance_of_a_white_residual_is_the_white_formula():
     r = rng.normal(0.0, 2.0, 4000)
     M = score_covariance(J, r, [2000, 2000], 1e-3, max_lag_s=0.05)
     assert np.allclose(np.diag(M) / np.diag(4.0 * J.T @ J), 1.0, atol=0.1), np.diag(M) / np.diag(4.0 * J.T @ J)
+
+
+def test_the_debiased_score_covariance_states_the_spread_of_a_fit_on_few_independent_stretches():
+    """A fit of three sensitivities in the heave band (0.7-1.5 Hz) to two wheels' 4 s of
+    AR(1) residual (a 0.25 s correlation, 0.6 between the wheels), 200 draws: the fit's
+    residual has lost its projection on the sensitivities, and the 2 s lag window tapers
+    half the window, so score_covariance states 0.67 / 0.75 / 0.90 of the fitted factors'
+    variance over the draws, the debiased one 1.08 / 1.05 / 1.01 (that variance's own
+    sampling error is 10 %: the bound is two of it)."""
+    rng = np.random.default_rng(12)
+    n, dt, phi = 4000, 1e-3, np.exp(-1e-3 / 0.25)
+    t = np.arange(n) * dt
+    psi = np.column_stack([np.sin(2 * np.pi * 0.7 * t), np.cos(2 * np.pi * 1.1 * t), np.sin(2 * np.pi * 1.5 * t + 1.0)])
+    J = np.vstack([psi, psi[::-1]])
+    gain = np.linalg.inv(J.T @ J)
+    mix = np.linalg.cholesky([[1.0, 0.6], [0.6, 1.0]])
+    fitted, plain, debiased = [], [], []
+    for _ in range(200):
+        e = rng.standard_normal((n, 2)) @ mix.T
+        e[0] /= np.sqrt(1 - phi**2)
+        v = scipy.signal.lfilter([1.0], [1.0, -phi], e, axis=0)
+        v = np.concatenate([v[:, 0] - v[:, 0].mean(), v[:, 1] - v[:, 1].mean()])
+        beta = gain @ (J.T @ v)
+        r = v - J @ beta
+        M = score_covariance(J, r, [n, n], dt)
+        fitted.append(beta)
+        plain.append(np.diag(gain @ M @ gain))
+        debiased.append(np.diag(gain @ debiased_score_covariance(M, J, r, gain, [n, n], dt, draws=4) @ gain))
+    spread = np.var(fitted, axis=0)
+    assert np.all(np.mean(plain, axis=0)[:2] / spread[:2] < 0.85), np.mean(plain, axis=0) / spread
+    assert np.allclose(np.mean(debiased, axis=0) / spread, 1.0, atol=0.2), np.mean(debiased, axis=0) / spread

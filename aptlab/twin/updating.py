@@ -197,47 +197,153 @@ def score_covariance(J: np.ndarray, r: np.ndarray, lengths: Sequence[int], dt: f
     above, and :math:`p` once, as one lap whose sensitivities are the sum over the
     visits, :math:`\Psi_b = \sum_{t \in b} \psi(t)`, its covariances circular.
     """
-    edges = np.cumsum([0, *lengths])
-    parts = [(J[a:b], r[a:b]) for a, b in zip(edges[:-1], edges[1:])]
-    cross = len(set(lengths)) == 1
-    L = int(max_lag_s / dt)
-    if places is None or n_places < 2:
-        return _lagged_covariance(parts, L, cross)
-    folded, rest = [], []
-    for (Jw, rw), bw in zip(parts, (places[a:b] for a, b in zip(edges[:-1], edges[1:]))):
-        count = np.maximum(np.bincount(bw, minlength=n_places), 1)
-        periodic = np.bincount(bw, weights=rw, minlength=n_places) / count
-        folded.append((np.column_stack([np.bincount(bw, weights=Jw[:, a], minlength=n_places)
-                                        for a in range(Jw.shape[1])]), periodic))
-        rest.append((Jw, rw - periodic[bw]))
-    return _lagged_covariance(rest, L, cross) + _lagged_covariance(folded, L, cross, circular=True)
+    return _Score(J, lengths, dt, max_lag_s, places, n_places)(r)
 
 
-def _lagged_covariance(parts: list[tuple[np.ndarray, np.ndarray]], max_lag: int, cross: bool,
-                       circular: bool = False) -> np.ndarray:
+class _Score:
+    """:func:`score_covariance` for fixed sensitivities: their lagged products are taken
+    once, for any number of residuals."""
+
+    def __init__(self, J: np.ndarray, lengths: Sequence[int], dt: float, max_lag_s: float,
+                 places: np.ndarray | None, n_places: int):
+        edges = np.cumsum([0, *lengths])
+        self.pieces = [slice(a, b) for a, b in zip(edges[:-1], edges[1:])]
+        self.cross = len(set(lengths)) == 1
+        self.max_lag = int(max_lag_s / dt)
+        self.places = [places[w] for w in self.pieces] if places is not None and n_places >= 2 else None
+        self.n_places = n_places
+        psi = [J[w] for w in self.pieces]
+        self.rest = _LaggedSums(psi, self.max_lag, self.cross)
+        self.lap = None if self.places is None else _LaggedSums(
+            [np.column_stack([np.bincount(b, weights=Jw[:, a], minlength=n_places) for a in range(Jw.shape[1])])
+             for Jw, b in zip(psi, self.places)], self.max_lag, self.cross, circular=True)
+
+    def split(self, r: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray] | None]:
+        """Each wheel's residual less its lap-periodic part, and that part (None: no lap seen twice)."""
+        parts = [r[w] for w in self.pieces]
+        if self.places is None:
+            return parts, None
+        lap = [_lap_mean(rw, b, self.n_places) for rw, b in zip(parts, self.places)]
+        return [rw - p[b] for rw, p, b in zip(parts, lap, self.places)], lap
+
+    def __call__(self, r: np.ndarray) -> np.ndarray:
+        rest, lap = self.split(r)
+        return self.rest(rest) if lap is None else self.rest(rest) + self.lap(lap)
+
+
+def _lap_mean(r: np.ndarray, places: np.ndarray, n_places: int) -> np.ndarray:
+    """The mean of ``r`` over the visits of each place on the lap (n_places,)."""
+    return np.bincount(places, weights=r, minlength=n_places) / np.maximum(np.bincount(places, minlength=n_places), 1)
+
+
+class _LaggedSums:
     r""":math:`\sum_{w, u} \sum_\tau (1 - |\tau| / (L + 1)) R_{wu}(\tau) \sum_t
-    \psi_w(t) \psi_u(t + \tau)^T` over the (sensitivities, residual) ``parts``, lags to
-    ``max_lag`` samples (:func:`score_covariance`); ``circular`` for series that are one
-    period of a periodic one."""
-    p = parts[0][0].shape[1]
-    M = np.zeros((p, p))
-    for w, (Jw, rw) in enumerate(parts):
-        for u, (Ju, ru) in enumerate(parts):
-            if len(rw) != len(ru) or (u != w and (not cross or len(rw) == 0)):
-                continue
-            n = len(rw)
-            L = int(min(max_lag, n - 1))
-            nfft = n if circular else 1 << int(np.ceil(np.log2(2 * n)))
-            # c[tau] = sum_t x(t) y(t + tau), lags -L..L (t + tau modulo n where circular)
-            def corr(x, y):
-                c = np.fft.irfft(np.conj(np.fft.rfft(x, nfft)) * np.fft.rfft(y, nfft), nfft)
-                return np.concatenate([c[nfft - L:], c[:L + 1]])
-            lags = np.arange(-L, L + 1)
-            weight = (1.0 - np.abs(lags) / (L + 1)) * corr(rw, ru) / n
-            for a in range(p):
-                for b in range(p):
-                    M[a, b] += float(weight @ corr(Jw[:, a], Ju[:, b]))
-    return 0.5 * (M + M.T)
+    \psi_w(t) \psi_u(t + \tau)^T` for the sensitivities ``psi`` of each wheel and any
+    residuals, lags to ``max_lag`` samples (:func:`score_covariance`); ``circular`` for
+    series that are one period of a periodic one."""
+
+    def __init__(self, psi: list[np.ndarray], max_lag: int, cross: bool, circular: bool = False):
+        self.p = psi[0].shape[1] if psi else 0
+        self.pairs = []
+        for w, Jw in enumerate(psi):
+            for u, Ju in enumerate(psi):
+                n = len(Jw)
+                if n != len(Ju) or n < 2 or (u != w and not cross):
+                    continue
+                L = int(min(max_lag, n - 1))
+                nfft = n if circular else 1 << int(np.ceil(np.log2(2 * n)))
+                lags = np.arange(-L, L + 1)
+                # c[tau] = sum_t x(t) y(t + tau), lags -L..L (t + tau modulo n where circular)
+                c = np.fft.irfft(np.conj(np.fft.rfft(Jw, nfft, axis=0))[:, :, None]
+                                 * np.fft.rfft(Ju, nfft, axis=0)[:, None, :], nfft, axis=0)
+                products = np.concatenate([c[nfft - L:], c[:L + 1]]) * ((1.0 - np.abs(lags) / (L + 1)) / n)[:, None, None]
+                self.pairs.append((w, u, nfft, L, products))
+
+    def __call__(self, residuals: list[np.ndarray]) -> np.ndarray:
+        M = np.zeros((self.p, self.p))
+        spectra: dict[tuple[int, int], np.ndarray] = {}
+        for w, u, nfft, L, products in self.pairs:
+            for k in (w, u):
+                if (k, nfft) not in spectra:
+                    spectra[k, nfft] = np.fft.rfft(residuals[k], nfft)
+            c = np.fft.irfft(np.conj(spectra[w, nfft]) * spectra[u, nfft], nfft)
+            M += np.tensordot(np.concatenate([c[nfft - L:], c[:L + 1]]), products, axes=1)
+        return 0.5 * (M + M.T)
+
+
+SCORE_BIAS_DRAWS = 32
+"""Draws of the bootstrap in :func:`debiased_score_covariance`: its correction's own
+sampling error is about 3 % of the standard deviations."""
+
+
+def debiased_score_covariance(M: np.ndarray, J: np.ndarray, r: np.ndarray, gain: np.ndarray,
+                              lengths: Sequence[int], dt: float, max_lag_s: float = SCORE_MAX_LAG_S,
+                              places: np.ndarray | None = None, n_places: int = 0,
+                              draws: int = SCORE_BIAS_DRAWS, seed: int = 0) -> np.ndarray:
+    r"""``M``, the :func:`score_covariance` of a fit's residual ``r``, corrected for its bias.
+
+    ``r`` is what the fit left: the noise less its projection on the sensitivities ``J``,
+    and the lag window tapers the covariances taken from it. On a residual that holds few
+    independent stretches, as the chassis heave near 1 Hz over a window of seconds does,
+    both take a share of the score's covariance: on class C's 10 s runs :math:`\hat M`
+    was 0.6-0.85 of it, and the factors' errors over their sigmas had an rms of 1.47 /
+    1.14 / 1.28 (damper, spring, tyre; 32 fits, seeds 3, 5-11). The share is found by a
+    parametric bootstrap [3, ch. 10]: ``draws`` Gaussian residuals with the covariances
+    :math:`\hat M` took from ``r`` (auto and cross to ``max_lag_s`` under the Bartlett
+    window; the lap-periodic part as one circular lap repeated at each sample's place),
+    each refitted (:math:`\beta^* = G J^T v^*`, ``gain`` :math:`G = A^{-1} / \sigma^2`),
+    its residual taken as ``r`` is. With :math:`\kappa_j` the mean of :math:`\hat M^*_{jj}`
+    over :math:`M_{jj}`, the bias is taken as a scale (the projection's share and the
+    taper's both scale with the residual's level): :math:`K M K`, :math:`K = \mathrm{diag}
+    (\kappa^{-1/2})`. The same 32 fits then have an rms of 1.11 / 0.86 / 0.99, 97-100 %
+    within two sigmas.
+
+    .. [3] B. Efron, R. J. Tibshirani, "An Introduction to the Bootstrap", Chapman & Hall
+       1993, ch. 10 (bias estimation) and sec 6.5 (the parametric bootstrap).
+    """
+    score = _Score(J, lengths, dt, max_lag_s, places, n_places)
+    rest, lap = score.split(r)
+    draw_rest = _GaussianLike(rest, score.max_lag, score.cross)
+    draw_lap = None if lap is None else _GaussianLike(lap, score.max_lag, score.cross, circular=True)
+    rng = np.random.default_rng(seed)
+    total = np.zeros(J.shape[1])
+    for _ in range(draws):
+        v = draw_rest(rng)
+        if draw_lap is not None:
+            v = [x + p[b] for x, p, b in zip(v, draw_lap(rng), score.places)]
+        v = np.concatenate([x - x.mean() for x in v])       # as the fit's residual: each wheel less its mean
+        total += np.diag(score(v - J @ (gain @ (J.T @ v))))
+    k = np.sqrt(np.clip(np.diag(M), 0.0, None) * draws / np.maximum(total, 1e-300))
+    return M * np.outer(k, k)
+
+
+class _GaussianLike:
+    """Draws of Gaussian series with the auto- (and, ``joint``, cross-) covariances of
+    ``series`` to ``max_lag`` lags under the Bartlett window, as :class:`_LaggedSums` takes
+    them: the circulant embedding of their spectral matrix (``circular``: each series one
+    period of a periodic one). Series of unequal lengths are drawn one by one."""
+
+    def __init__(self, series: Sequence[np.ndarray], max_lag: int, joint: bool, circular: bool = False):
+        groups = [list(series)] if joint and len({len(x) for x in series}) == 1 else [[x] for x in series]
+        self.factors = []
+        for group in groups:
+            n = len(group[0])
+            N = n if circular else 1 << int(np.ceil(np.log2(2 * max(n, 1))))
+            lag = np.minimum(np.arange(N), N - np.arange(N))
+            window = np.clip(1.0 - lag / (min(max_lag, n - 1) + 1), 0.0, None)
+            X = np.fft.fft(np.asarray(group), N, axis=1)
+            # S_ab(k): the windowed c_ab(tau) = sum_t x_a(t) x_b(t + tau) / n, transformed
+            S = np.fft.fft(np.fft.ifft(np.conj(X)[:, None, :] * X[None, :, :], axis=2) / max(n, 1) * window, axis=2)
+            lam, V = np.linalg.eigh(np.moveaxis(0.5 * (S + np.conj(np.swapaxes(S, 0, 1))), 2, 0))
+            self.factors.append((n, V * np.sqrt(np.clip(lam, 0.0, None) * N)[:, None, :]))
+
+    def __call__(self, rng: np.random.Generator) -> list[np.ndarray]:
+        out = []
+        for n, B in self.factors:
+            g = rng.standard_normal(B.shape[:2]) + 1j * rng.standard_normal(B.shape[:2])
+            x = np.fft.ifft(np.conj(np.einsum("kab,kb->ka", B, g)), axis=0).real   # covariance S
+            out.extend(x[:n, a] for a in range(B.shape[2]))
+        return out
 
 
 def _jacobian(strokes: _Strokes, simulate: Simulate, theta: np.ndarray, window_s: float,
@@ -270,7 +376,8 @@ def update_twin(measured: RunLog, n_trolleys: int, simulate: Simulate, *,
     The standard deviations are those of the linearised least-squares fit whose
     residual is coloured (:func:`score_covariance`): a residual that is model error,
     not noise (the response to a road the twin does not know), is worth far fewer
-    samples than it has, and its part that repeats every lap is worth one lap.
+    samples than it has, and its part that repeats every lap is worth one lap; the fit's
+    own share of it is restored by :func:`debiased_score_covariance`.
     """
     trolleys = [i for i in range(1, n_trolleys + 1)
                 if any(suspension_topic(i, s) in measured.topics for s in SIDES)]
@@ -344,6 +451,8 @@ def update_twin(measured: RunLog, n_trolleys: int, simulate: Simulate, *,
         A_inv = np.linalg.inv(A)
         places, n_places = strokes.places(i)
         M = score_covariance(J[k], residuals[k], strokes.lengths(i), dt, places=places, n_places=n_places)
+        M = debiased_score_covariance(M, J[k], residuals[k], A_inv / sigma2, strokes.lengths(i), dt,
+                                      places=places, n_places=n_places)
         cov = A_inv @ (M / sigma2**2 + np.eye(n_p) / PRIOR_LOG_SIGMA**2) @ A_inv
         fits.append(TrolleyFit(i, {p: float(math.exp(best[k, j])) for j, p in enumerate(PARAMETERS)},
                                {p: float(math.sqrt(cov[j, j])) for j, p in enumerate(PARAMETERS)},
