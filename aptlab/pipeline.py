@@ -571,7 +571,8 @@ fourth power of the load, the estimate's sigma must hold there most of all."""
 
 
 def evaluate_run(path: str | Path, config: PipelineConfig = PipelineConfig(), *,
-                 hide_hubs: tuple[int, ...] = (), skip_s: float = 1.0) -> tuple[pd.DataFrame, dict]:
+                 hide_hubs: tuple[int, ...] = (), skip_s: float = 1.0,
+                 figures_dir: str | Path | None = None) -> tuple[pd.DataFrame, dict]:
     """Fusion of a simulated run against its truth topics, per wheel and axis.
 
     Returns the table and a summary (the filter's consistency, the twin update). The
@@ -584,7 +585,8 @@ def evaluate_run(path: str | Path, config: PipelineConfig = PipelineConfig(), *,
     mean of the squared error over the variance, 1 for a consistent estimate: [1]_ sec
     5.4). The summary pools these per axis over the wheels without hub transducers (the
     coverages' and NEES' means, the ratio's RMS). The first ``skip_s`` seconds (the
-    filter's start) are left out.
+    filter's start) are left out. ``figures_dir`` gets each wheel's fz and fy error in its
+    2-sigma band (:func:`~aptlab.fusion.figures.write_error_bands`).
 
     .. [1] Y. Bar-Shalom, X. R. Li, T. Kirubarajan, "Estimation with Applications to
        Tracking and Navigation", Wiley 2001.
@@ -646,4 +648,9 @@ def evaluate_run(path: str | Path, config: PipelineConfig = PipelineConfig(), *,
                             "nees": float(g["nees"].mean()), "wheels": int(len(g))}
     summary = {"consistency": result.consistency.to_dict(), "pooled_without_hubs": pooled,
                "twin_update": update.to_dict() if update is not None else None}
+    if figures_dir is not None:
+        from aptlab.fusion.figures import write_error_bands
+
+        hubs = {int(r["trolley"]) for r in rows if r["hub"]}
+        write_error_bands(runlog, result.estimate, figures_dir, hubs, skip_s)
     return table, summary

@@ -8,6 +8,7 @@ import textwrap
 
 import numpy as np
 import pytest
+from PIL import Image
 
 SCENARIO = textwrap.dedent("""
     format_version = 1
@@ -60,10 +61,16 @@ def test_compare_names_the_worn_damper_trolley(run, tmp_path):
     assert table.returncode == 0 and "/trolley/2/hub" in table.stdout
 
 
-def test_evaluate_reports_fusion_against_truth(run):
-    res = aptlab("evaluate", run, "--json", "--hide-hubs", "2")
-    assert res.returncode == 0, res.stderr
-    out = json.loads(res.stdout)
+def test_evaluate_reports_fusion_against_truth(run, tmp_path):
+    """One evaluation (a twin, its update and the fusion: 80 s) gives the table on screen and,
+    with --out, the same as --json prints in a file, the table as CSV and the error plots."""
+    text = aptlab("evaluate", run, "--hide-hubs", "2", "--out", tmp_path)
+    assert text.returncode == 0, text.stderr
+    assert "peak loads" in text.stdout and "NEES" in text.stdout and "innovations" in text.stdout
+    out = json.loads((tmp_path / "evaluation.json").read_text())
+    assert len((tmp_path / "evaluation.csv").read_text().splitlines()) == 1 + 24
+    for axis in ("fz_N", "fy_N"):                  # a panel per wheel: 4 x 2, of this size
+        assert Image.open(tmp_path / f"{axis}_error.png").size == (1200, 940)
     rows = {(r["trolley"], r["side"], r["axis"]): r for r in out["wheels"]}
     assert len(rows) == 24 and not rows[(2, "left", "fz_N")]["hub"]
     assert rows[(1, "left", "fz_N")]["fused_nrmse"] < 0.01
@@ -77,8 +84,5 @@ def test_evaluate_reports_fusion_against_truth(run):
     assert pooled["peak_coverage_2sigma"] == pytest.approx(np.mean([r["peak_coverage_2sigma"] for r in unseen]))
     for r in out["wheels"]:
         assert r["nees"] > 0.0 and 0.0 <= r["peak_coverage_2sigma"] <= 1.0
-    text = aptlab("evaluate", run, "--hide-hubs", "2")
-    assert text.returncode == 0, text.stderr
-    assert "peak loads" in text.stdout and "NEES" in text.stdout and "innovations" in text.stdout
     bad = aptlab("evaluate", run, "--hide-hubs", "two")
     assert bad.returncode == 2 and "--hide-hubs" in bad.stderr

@@ -8,7 +8,10 @@ the run's strokes), the 2-sigma coverage (over the run and at the 5 % largest lo
 the error over the stated sigma and the NEES (all pooled over the wheels without hubs
 too), the fitted damper, spring and tyre factors per trolley, and the filter's NIS
 against its chi-square band and the innovations' whiteness. ``--hide-hubs 1,3`` withholds those
-trolleys' hub transducers from the filter.
+trolleys' hub transducers from the filter. ``--out DIR`` also writes the table
+(``evaluation.csv``), everything ``--json`` prints (``evaluation.json``) and each
+wheel's fz and fy error inside its 2-sigma band (``fz_N_error.png``, ``fy_N_error.png``)
+into DIR.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--pipeline", type=Path, metavar="FILE", help="pipeline definition ([twin] settings)")
     parser.add_argument("--hide-hubs", default="", metavar="I,J", help="trolleys whose hubs the filter may not see")
     parser.add_argument("--json", action="store_true", help="the table and the consistency as JSON")
+    parser.add_argument("--out", type=Path, metavar="DIR", help="write the table (CSV), the JSON and the error plots (PNG) into DIR")
     parser.set_defaults(run=run)
 
 
@@ -37,12 +41,16 @@ def run(args: argparse.Namespace) -> int:
         hide = tuple(int(x) for x in args.hide_hubs.split(",") if x.strip())
     except ValueError:
         raise InputError(f"--hide-hubs {args.hide_hubs!r}: expected trolley numbers like 1,3") from None
-    table, summary = evaluate_run(args.path, load_pipeline(args.pipeline), hide_hubs=hide)
+    table, summary = evaluate_run(args.path, load_pipeline(args.pipeline), hide_hubs=hide, figures_dir=args.out)
     consistency, update = summary["consistency"], summary["twin_update"]
+    document = json.dumps({"run": str(args.path), "wheels": table.to_dict(orient="records"), **summary},
+                          indent=1, default=float) + "\n"
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        table.to_csv(args.out / "evaluation.csv", index=False)
+        (args.out / "evaluation.json").write_text(document)
     if args.json:
-        json.dump({"run": str(args.path), "wheels": table.to_dict(orient="records"), **summary},
-                  sys.stdout, indent=1, default=float)
-        sys.stdout.write("\n")
+        sys.stdout.write(document)
         return 0
     print(table.to_string(index=False, float_format=lambda x: f"{x:.3g}"))
     if update and update["trolleys"]:
@@ -63,4 +71,6 @@ def run(args: argparse.Namespace) -> int:
     white = "white" if consistency["white"] else "NOT white"
     print(f"innovations {white}: largest lag-1 autocorrelation {consistency['innovation_lag1']:.3f} "
           f"(bound {consistency['whiteness_band']:.3f})")
+    if args.out is not None:
+        print(f"\ntable, JSON and error plots in {args.out}/")
     return 0
