@@ -17,13 +17,15 @@ import pytest
 import scipy.linalg
 
 from aptlab.fusion.consistency import check_innovations
-from aptlab.fusion.estimator import (AXES, Resonance, _identify_noise, autocovariance_least_squares,
+from aptlab.fusion.estimator import (AXES, CRITICAL_E_FOLD, Resonance, _identify_noise, autocovariance_least_squares,
                                      fit_resonance, fuse, rate_error_variance, resonance_transition,
                                      sensor_estimate, tie_rod_relation)
 from aptlab.fusion.kalman import LinearModel, kalman_filter, rts_smoother
 from aptlab.pipeline import PipelineConfig, fuse_run, run_twin
 from aptlab.noise import noise_variance, noise_variance_rel_se
-from aptlab.runlog import SHAFT_STATE, SIDES, estimate_topic, hub_topic, truth_contact_topic
+from aptlab.align import on_time_base
+from aptlab.runlog import (SHAFT_STATE, SIDES, estimate_topic, hub_topic, suspension_topic,
+                            truth_contact_topic)
 from aptlab.twin.scenario import scenario_from_dict, simulate_scenario
 
 STROKE_SENSOR = {"noise": {"stroke_m": 1e-5}, "quantum": {"stroke_m": 4e-6}}
@@ -127,12 +129,12 @@ def test_trolleys_without_hub_transducers_meet_the_targets(runs, fused, trolley)
 
 @pytest.mark.xfail(reason="issue 5: rough road: the update matches this rig to 0.1-1 N, inside "
                           "the discrepancy model's 1 N floors: coverage 1.000 everywhere; class "
-                          "C + A: fz 0.995-1.000 (one draw per trolley of the update's rate "
-                          "errors, constants of the run, each within 1.2 of its sigmas), fy "
-                          "0.35-1.00 (trolley 2 0.35: the side force's wheel-hop part, 7.6 N, "
-                          "identified at its 1 N floor; trolleys 3-4 1.000); seeds 6-11 (session "
-                          "10): 9 of 36 fz and 5 of 36 fy cells in band, pooled 0.978 and 0.621 "
-                          "(see docs/fusion.md)", strict=False)
+                          "C + A: fz 0.964-0.986 on trolleys 3 and 4 (inside), 1.000 on 2 (one "
+                          "draw per trolley of the update's rate errors, constants of the run, "
+                          "0.4-0.6 of their sigmas on trolley 2), fy 0.35-1.00 (trolley 2 0.35: "
+                          "the side force's wheel-hop part, 7.6 N, identified at its 1 N floor; "
+                          "trolleys 3-4 1.000); seeds 6-11 (session 10): 13 of 36 fz and 5 of 36 "
+                          "fy cells in band, pooled 0.951 and 0.621 (see docs/fusion.md)", strict=False)
 @pytest.mark.parametrize("trolley", [2, 3, 4])
 def test_two_sigma_coverage_between_90_and_99_percent(runs, fused, trolley):
     for side in SIDES:
@@ -151,7 +153,7 @@ def test_fz_sigma_covers_the_peak_loads(runs, fused, trolley):
     there against 173-179 N over the run (its update's spring 0.962 for 1.0). Trolley 3's
     (damper 0.5) was 0.831 / 0.947 while the update's sigmas were those of the plain
     sandwich, 1.3 times too small (:func:`~aptlab.twin.updating.debiased_score_covariance`);
-    0.978 / 0.993 now."""
+    0.956 / 0.960 now."""
     _, measured, _ = runs
     for side in SIDES:
         truth = measured.topic(truth_contact_topic(trolley, side)).fields["fz_N"][SKIP]
@@ -160,6 +162,42 @@ def test_fz_sigma_covers_the_peak_loads(runs, fused, trolley):
         load = np.abs(truth - truth.mean())
         peak = load >= np.quantile(load, 0.95)
         assert np.mean(np.abs(e[peak]) <= 2 * sigma[peak]) >= 0.90, side
+
+
+def test_the_filters_own_fz_sigma_is_its_part_of_the_error(runs, fused_and_update):
+    """Class C, trolleys 2-4 (no hubs): the fused fz error less the force of the update's
+    rate errors (known here: the rig's factors are), against the estimate's variance less
+    what ``rate_error_variance`` adds for those errors. The strokes cannot see a force the
+    wheel's mass filters out, and a first-order fast part's spectrum put 97-173 N of the
+    filter's own sigma at 100-500 Hz, where the twin's error holds 2-4 N: its RMS was 1.6
+    times that part of the error (173.6 against 108.6 N pooled); with fz's second-order
+    part (SECOND_ORDER_AXES) 1.13 (112.6 against 99.2 N)."""
+    _, measured, _ = runs
+    if measured.metadata.get("scenario") != CLASS_C["name"]:
+        pytest.skip("the rough road's update matches its rig to 0.1-1 N, inside the 1 N floors")
+    fused, update = fused_and_update
+    real = {1: (1.0, 1.0), 2: (1.0, 1.0), 3: (1.0, 0.5), 4: (1.0, 1.0)}       # spring, damper
+    t = measured.topic(SHAFT_STATE).t_ns
+    dt = float(np.median(np.diff(t))) * 1e-9
+    fits = {f.trolley: f for f in update.fits}
+    rest, own = [], []
+    for i in (2, 3, 4):
+        f = fits[i]
+        u_k = np.log(f.factors["spring_scale"] / real[i][0])
+        u_c = np.log(f.factors["damper_scale"] / real[i][1])
+        for side in SIDES:
+            _, c1, c2, _ = fused.calibration.stroke_dynamics[f"{i}/{side}"]
+            s = on_time_base(t, measured.topics[suspension_topic(i, side)], "stroke_m")
+            s = s - np.nanmean(s)
+            truth = measured.topic(truth_contact_topic(i, side)).fields["fz_N"]
+            est = fused.estimate.topic(estimate_topic(i, side))
+            e = est.fields["fz_N"] - truth - (u_k * c1 * s + u_c * c2 * np.gradient(s, dt))
+            stated = est.fields["fz_N_sigma"] ** 2 - rate_error_variance(
+                s, dt, f.log_sigma["spring_scale"] * c1, f.log_sigma["damper_scale"] * c2)
+            rest.append(np.mean(e[SKIP] ** 2))
+            own.append(np.mean(stated[SKIP]))
+    ratio = np.sqrt(np.mean(own) / np.mean(rest))
+    assert 0.8 <= ratio <= 1.3, (np.sqrt(np.mean(own)), np.sqrt(np.mean(rest)))
 
 
 def test_rate_error_variance_has_its_closed_form():
@@ -181,7 +219,7 @@ def test_rate_error_variance_has_its_closed_form():
 def test_nis_within_its_95_percent_band(fused):
     """Issue 5: the time-average NIS per measurement, on the part of the run the noise
     identification did not see, within its two-sided 95 % chi-square band: class C
-    1.0073 (band 0.9910-1.0090), the rough road 1.0003 (0.9918-1.0082). Over seeds 5-11
+    1.0047 (band 0.9910-1.0090), the rough road 0.9995 (0.9918-1.0082). Over seeds 5-11
     (not a test) four of seven inside on either (class C 0.983-1.021, the rough road
     0.978-1.004). With each R held at or above its sensor's noise as estimated, not down
     to ``FLOOR_SE_MARGIN`` of that estimate's standard errors below it, the rough road
@@ -237,8 +275,8 @@ def test_coverage_holds_on_data_drawn_from_the_filters_own_model(fused):
 
 
 def test_the_hub_trolley_follows_its_transducers(runs, fused):
-    _on_class_c(runs, "class C + A at 20 km/h: the hub trolley's fz error is 92-100 N "
-                      "(its twin's 757-822 N), coverage 0.985")
+    """Rough road: fz 2.9-11 N off; class C + A at 20 km/h: 86-93 N (its twin's 757-822
+    N), coverage 0.979-0.980 (92-100 N and 0.985 before fz's second-order part)."""
     for side in SIDES:
         est, twin, cover, _ = errors(runs, fused, 1, side, "fz_N")
         assert est <= 100.0 and cover >= 0.95          # hub noise 300 N, 1 kHz, smoothed
@@ -437,6 +475,18 @@ def test_resonant_part_has_its_closed_form_poles_and_variance():
     assert np.allclose(sorted(np.linalg.eigvals(Phi), key=np.imag), [pole.conjugate(), pole], rtol=1e-12)
     P = scipy.linalg.solve_discrete_lyapunov(Phi, Q)
     assert np.isclose(np.sqrt(P[0, 0]), 200.0, rtol=1e-9)
+
+
+def test_the_second_order_part_falls_to_1_over_e_at_the_fast_parts_time():
+    """fz's critically damped part (damping 1, w0 = CRITICAL_E_FOLD / tau): its stationary
+    autocorrelation (1 + w0 t) exp(-w0 t) is 1/e at tau = 15 ms (the fast part's), and its
+    std is sigma."""
+    tau, dt = 0.015, 1e-3
+    Phi, Q = resonance_transition(Resonance(300.0, CRITICAL_E_FOLD / (2 * np.pi * tau), 1.0), dt)
+    P = scipy.linalg.solve_discrete_lyapunov(Phi, Q)
+    lag = np.linalg.matrix_power(Phi, round(tau / dt)) @ P
+    assert np.isclose(np.sqrt(P[0, 0]), 300.0, rtol=1e-9)
+    assert lag[0, 0] / P[0, 0] == pytest.approx(np.exp(-1.0), abs=2e-3)
 
 
 def test_a_resonance_is_found_in_a_residual_that_holds_one_and_not_in_noise():

@@ -2,7 +2,8 @@ r"""Contact forces of every wheel from the measurements and the twin: an error-s
 
 The twin predicts every contact force :math:`F_{tw}` and every sensor signal of the run.
 The filter estimates the discrepancy :math:`\delta F = F - F_{tw}` per wheel and axis
-(fz, fy, fx), each the sum of a slow and a fast first-order Gauss-Markov process, plus
+(fz, fy, fx), each the sum of a slow and a fast first-order Gauss-Markov process (fz
+also a critically damped second-order one, :data:`SECOND_ORDER_AXES`), plus
 a tie-rod force offset per trolley and the shaft's loss torque (random walks). All
 trolleys are filtered together, since the shaft torque couples them. Every
 measurement enters as its residual against the twin's own prediction of that
@@ -461,6 +462,21 @@ part of 18 ms cannot follow its autocorrelation (-0.9 at 40 ms, +0.7 at 80 ms) a
 noise identification put it at its floor."""
 
 
+SECOND_ORDER_AXES = ("/fz_N",)
+"""Axes whose fast discrepancy also takes a critically damped second-order part
+(:func:`discrepancy_model`): a first-order part's spectrum falls as 1/f^2 above its
+corner, and where the wheel's mass hides the force from its strokes (every wheel without
+a hub) the smoother keeps that prior's power: on class C the filter's own fz sigma there
+was 131-213 N against its part of the error's 77-143 N, 97-173 N of it at 100-500 Hz,
+where the twin's error holds 2-4 N. A second-order part falls as 1/f^4, and the noise
+identification sizes it beside the first-order one."""
+
+CRITICAL_E_FOLD = 2.1462
+r""":math:`\omega_0 \tau` of a critically damped second-order process whose
+autocorrelation :math:`(1 + \omega_0 |t|) e^{-\omega_0 |t|}` falls to 1/e at
+:math:`\tau` [-]."""
+
+
 def fast_correlation_time_s(x: np.ndarray, dt: float) -> float:
     """Correlation time [s] of a series' content above :data:`SLOW_CUTOFF_HZ` (its 1/e
     time, at least two samples)."""
@@ -481,7 +497,9 @@ def discrepancy_model(residuals: dict[str, tuple[np.ndarray, float, str]], keys:
     given: the twin's error is the same tyre and suspension's response to a road the
     twin does not know, of the same spectral shape, and on class C the two times agree
     (fy 18-19 ms against 18-20 ms, fx 11-12 against 11-12), while a residual under a
-    hub's noise gives the noise's two samples (fy: 2 ms)."""
+    hub's noise gives the noise's two samples (fy: 2 ms). fz takes, beside its fast part,
+    a critically damped second-order part of the same 1/e time and first-guess size
+    (:data:`SECOND_ORDER_AXES`), which the noise identification sizes with the rest."""
     slow, fast, source, resonant = {}, {}, {}, {}
     for key, (r, nv, where) in residuals.items():
         if np.isfinite(r).sum() > 1000:
@@ -511,6 +529,9 @@ def discrepancy_model(residuals: dict[str, tuple[np.ndarray, float, str]], keys:
         if key not in fast or np.isfinite(force).sum() <= 1000:
             continue
         fast[key] = GaussMarkov(fast[key].sigma_N, fast_correlation_time_s(force, dt))
+        if key.endswith(SECOND_ORDER_AXES):           # beside the fast part, of its 1/e time
+            resonant[key] = Resonance(fast[key].sigma_N, CRITICAL_E_FOLD / (2 * np.pi * fast[key].tau_s), 1.0)
+            continue
         mode = fit_resonance(force, 0.0, dt) if key.endswith(TWIN_RESONANT_AXES) else None
         if mode is not None:                          # the fast part is the mode's
             resonant[key] = Resonance(fast[key].sigma_N, mode.freq_hz, mode.damping)
@@ -990,13 +1011,14 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
     # one's as variance of its fx alone: nothing sees it, and as states the unobservable
     # lightly damped modes left the Riccati solver's Schur reordering ill-conditioned
     # A resonant fy part (the twin's wheel-hop mode) is in every row its fast part is
-    # in: the hub's fy, the tie rod's force and displacement
+    # in: the hub's fy, the tie rod's force and displacement; fz's second-order part in
+    # the hub's fz and, as the fast part, drives the strokes
     resonant_unseen = {}
     for key in disc.resonant:
         i, s, a = key.split("/")
-        seen = [r for r, h in enumerate(rows) if h[index[f"{key}/fast"]] != 0.0] if a == "fy_N" \
+        seen = [r for r, h in enumerate(rows) if h[index[f"{key}/fast"]] != 0.0] if a in ("fy_N", "fz_N") \
             else [labels.index(f"hub {i}/{s} fx_N")] if f"hub {i}/{s} fx_N" in labels else []
-        if not seen:
+        if not seen and not (a == "fz_N" and (int(i), s) in dynamics):
             resonant_unseen[key] = disc.resonant[key]
             continue
         for part in ("force", "rate"):
@@ -1004,7 +1026,7 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
             states.append(f"{key}/resonant/{part}")
         rows = [np.pad(h, (0, len(states) - len(h))) for h in rows]
         for r in seen:
-            rows[r][index[f"{key}/resonant/force"]] = rows[r][index[f"{key}/fast"]] if a == "fy_N" else 1.0
+            rows[r][index[f"{key}/resonant/force"]] = rows[r][index[f"{key}/fast"]] if a in ("fy_N", "fz_N") else 1.0
     # what of the wheels' resonant fx reaches the shaft (on class C 0.3 kN m at 15-20 Hz,
     # 80 % of the shaft residual): a resonant part of the shaft torque's own
     if shaft_resonance is not None:
@@ -1083,8 +1105,9 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
         Phi, Gam = stroke_transition(m_u, c1, c2, dt)
         pr = [index[f"{i}/{s}/stroke"], index[f"{i}/{s}/stroke_rate"]]
         F[np.ix_(pr, pr)] = Phi
-        for part in ("slow", "fast"):
-            F[pr, index[f"{i}/{s}/fz_N/{part}"]] = Gam
+        for part in ("slow", "fast", "resonant/force"):
+            if f"{i}/{s}/fz_N/{part}" in index:
+                F[pr, index[f"{i}/{s}/fz_N/{part}"]] = Gam
         GG = np.zeros((nx, nx))
         GG[np.ix_(pr, pr)] = np.outer(Gam, Gam)
         Q += GG * (res**2 + 1.0)
