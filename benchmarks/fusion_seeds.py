@@ -6,19 +6,26 @@ does not know), simulated, the twin run and updated, fused. Prints per seed the 
 NIS against its band and, for trolleys 2-4, the 2-sigma coverage of fz and fy per wheel;
 then, over the seeds, the pooled coverage (over the runs and at each wheel's 5 % largest
 loads), the NEES, the median error over sigma and how many wheel-axis cells fall inside
-90-99 %. About 45 s a seed.
+90-99 %. Two splits that the rig's known factors allow: the twin update's (each fitted
+factor's error over its stated sigma, all trolleys), and fz's error without hubs into the
+update's rates' part (``u_k c1 s + u_c c2 s'``, against what ``rate_error_variance``
+states for it) and the rest (against the filter's own variance). About 90 s a seed.
 
     python benchmarks/fusion_seeds.py [--seeds 6 7 8 9 10 11]
 """
 
 import argparse
+import math
 import tomllib
 from pathlib import Path
 
 import numpy as np
 
+from aptlab.align import on_time_base
+from aptlab.fusion.estimator import rate_error_variance
 from aptlab.pipeline import PipelineConfig, fuse_run, run_twin
-from aptlab.runlog import SIDES, estimate_topic, truth_contact_topic
+from aptlab.runlog import SHAFT_STATE, SIDES, estimate_topic, suspension_topic, truth_contact_topic
+from aptlab.twin.updating import PARAMETERS
 from aptlab.twin.scenario import scenario_from_dict, simulate_scenario
 
 SCENARIO = Path(__file__).resolve().parents[1] / "data" / "scenarios" / "fusion_class_c.toml"
@@ -29,13 +36,39 @@ AXES = ("fz_N", "fy_N")
 
 def one_seed(seed: int) -> tuple[float, tuple[float, float], dict[str, np.ndarray]]:
     """(held-out NIS, its band, per axis the (wheels, 5) array of coverage, error RMS, sigma
-    median, coverage at the wheel's 5 % largest loads, NEES)."""
-    scn = scenario_from_dict({**tomllib.loads(SCENARIO.read_text()), "duration_s": 10.0, "seed": seed},
-                             source=str(SCENARIO))
+    median, coverage at the wheel's 5 % largest loads, NEES; "update" the (fits, 3) errors
+    over sigma of the fitted log-factors; "split" per wheel the mean squares of fz's rates'
+    part, of what is stated for it, of the rest and of the filter's own variance)."""
+    doc = {**tomllib.loads(SCENARIO.read_text()), "duration_s": 10.0, "seed": seed}
+    scn = scenario_from_dict(doc, source=str(SCENARIO))
     measured = simulate_scenario(scn)
     modelled = run_twin(measured, scn.facility, PipelineConfig())
-    fused, _ = fuse_run(measured, modelled, scn.facility, PipelineConfig())
-    out = {}
+    fused, update = fuse_run(measured, modelled, scn.facility, PipelineConfig())
+    real = {r["trolley"]: r for r in doc.get("real", {}).get("trolley", [])}
+    fits = {f.trolley: f for f in update.fits}
+    log_error = {i: [math.log(f.factors[p] / real.get(i, {}).get(p, 1.0)) for p in PARAMETERS]
+                 for i, f in fits.items()}
+    out = {"update": np.array([[e / fits[i].log_sigma[p] for e, p in zip(log_error[i], PARAMETERS)]
+                               for i in fits])}
+    t = measured.topic(SHAFT_STATE).t_ns
+    dt = float(np.median(np.diff(t))) * 1e-9
+    split = []
+    for i in TROLLEYS:
+        if i not in fits:
+            continue
+        u_k, u_c = log_error[i][PARAMETERS.index("spring_scale")], log_error[i][PARAMETERS.index("damper_scale")]
+        for side in SIDES:
+            _, c1, c2, _ = fused.calibration.stroke_dynamics[f"{i}/{side}"]
+            s = on_time_base(t, measured.topics[suspension_topic(i, side)], "stroke_m")
+            s = s - np.nanmean(s)
+            est = fused.estimate.topic(estimate_topic(i, side))
+            rates = u_k * c1 * s + u_c * c2 * np.gradient(s, dt)
+            stated = rate_error_variance(s, dt, fits[i].log_sigma["spring_scale"] * c1,
+                                         fits[i].log_sigma["damper_scale"] * c2)
+            e = est.fields["fz_N"] - measured.topic(truth_contact_topic(i, side)).fields["fz_N"]
+            own = est.fields["fz_N_sigma"] ** 2 - stated
+            split.append([np.mean(x[SKIP:]) for x in (rates**2, stated, (e - rates) ** 2, own)])
+    out["split"] = np.array(split)
     for axis in AXES:
         rows = []
         for i in TROLLEYS:
@@ -74,6 +107,13 @@ def main() -> None:
               f"{a[:, 4].mean():.2f}, median error/sigma {np.median(a[:, 1] / a[:, 2]):.2f}, "
               f"error RMS {np.sqrt(np.mean(a[:, 1] ** 2)):.1f} N, cells inside 90-99 %: "
               f"{int(np.sum((cover >= 0.90) & (cover <= 0.99)))} of {len(cover)}")
+    z = np.concatenate([out["update"] for _, _, out in results])
+    print(f"  twin update, {len(z)} fits, error over sigma of {' / '.join(PARAMETERS)}: rms "
+          + " / ".join(f"{v:.2f}" for v in np.sqrt(np.mean(z**2, axis=0))) + ", within two sigmas "
+          + " / ".join(f"{v:.0%}" for v in np.mean(np.abs(z) <= 2, axis=0)))
+    rates, stated, rest, own = np.sqrt(np.concatenate([out["split"] for _, _, out in results]).mean(axis=0))
+    print(f"  fz without hubs, RMS: the update's rates' part {rates:.1f} N (stated {stated:.1f}), "
+          f"the rest {rest:.1f} N (the filter's own sigma {own:.1f})")
 
 
 if __name__ == "__main__":
