@@ -128,7 +128,7 @@ def test_trolleys_without_hub_transducers_meet_the_targets(runs, fused, trolley)
 
 
 @pytest.mark.xfail(reason="issue 5: rough road: the update matches this rig to 0.1-1 N, inside "
-                          "the discrepancy model's 1 N floors: coverage 1.000 everywhere; class "
+                          "the discrepancy model's 1 N floors: coverage 0.993-1.000; class "
                           "C + A: fz 0.964-0.986 on trolleys 3 and 4 (inside), 1.000 on 2 (one "
                           "draw per trolley of the update's rate errors, constants of the run, "
                           "0.4-0.6 of their sigmas on trolley 2), fy 0.35-1.00 (trolley 2 0.35: "
