@@ -176,9 +176,9 @@ def write_plots(measured: RunLog, modelled: RunLog, comparison: Comparison, out_
                 n_channels: int = 6) -> list[Path]:
     """Overlay, residual and PSD plots (PNG) of the channels that disagree most
     (``modelled`` the twin's run that was compared, matched again by shaft angle)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from aptlab.plots import pyplot, save
+
+    plt = pyplot()
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -212,9 +212,5 @@ def write_plots(measured: RunLog, modelled: RunLog, comparison: Comparison, out_
         ax3.legend(loc="upper right")
         for ax in (ax1, ax2, ax3):
             ax.grid(True, alpha=0.3)
-        fig.tight_layout()
-        path = out / f"compare{row.topic.replace('/', '_')}_{row.field}.png"
-        fig.savefig(path)
-        plt.close(fig)
-        written.append(path)
+        written.append(save(fig, out / f"compare{row.topic.replace('/', '_')}_{row.field}.png"))
     return written

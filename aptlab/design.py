@@ -133,9 +133,9 @@ def format_summary(summary: dict) -> str:
 
 def write_design(facility: Facility, out_dir: str | Path) -> list[Path]:
     """Write Figs 5-8 as PNG plots with their data as CSV into ``out_dir``; return the paths."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from aptlab.plots import pyplot, save
+
+    plt = pyplot()
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -154,11 +154,7 @@ def write_design(facility: Facility, out_dir: str | Path) -> list[Path]:
         ax.legend(loc="best", fontsize=9)
         fig.text(0.99, 0.01, f"facility: {facility.facility_id}", ha="right", va="bottom",
                  fontsize=7, color="0.4")
-        fig.tight_layout()
-        path = out / f"{name}.png"
-        fig.savefig(path)
-        plt.close(fig)
-        written.append(path)
+        written.append(save(fig, out / f"{name}.png"))
     return written
 
 

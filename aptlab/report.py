@@ -21,11 +21,10 @@ from aptlab.store import Store
 
 def write_night_report(store: Store, summary) -> Path:
     """Write the report of one nightly invocation; return the path of its index.html."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from aptlab.nightly import stored_damage
+    from aptlab.plots import pyplot, save
+
+    plt = pyplot()
 
     out = store.root / "reports" / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     out.mkdir(parents=True, exist_ok=True)
@@ -52,9 +51,7 @@ def write_night_report(store: Store, summary) -> Path:
             ax.legend(loc="upper right")
         axes[-1].set_xlabel("station (1 deg bins from +x, counter-clockwise)")
         axes[0].set_title(f"Cumulative ESAL per station ({total.equivalency.describe()})")
-        fig.tight_layout()
-        fig.savefig(out / "esal_per_station.png")
-        plt.close(fig)
+        save(fig, out / "esal_per_station.png")
         tot = total.totals()
         sections.append("<h2>Cumulative damage</h2><img src='esal_per_station.png' width='900'>"
                         + tot.to_html(index=False, float_format=lambda x: f"{x:.4g}"))

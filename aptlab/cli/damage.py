@@ -232,9 +232,11 @@ def write_outputs(result: dm.DamageResult, out: Path, m: float = 4.0) -> list[Pa
 def plot_esal(result: dm.DamageResult, stations, out: Path) -> list[Path]:
     """ESAL per station: polar, as the track lies (facility frame), and unrolled."""
     import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib import cm, colors
+
+    from aptlab.plots import pyplot, save
+
+    plt = pyplot()
 
     n = result.n_stations
     width = 2 * math.pi / n
@@ -264,9 +266,7 @@ def plot_esal(result: dm.DamageResult, stations, out: Path) -> list[Path]:
                  label="ESAL per station (dynamic loads)")
     ax.set_title(f"ESAL per station as the track lies (x to the right, travel counter-clockwise)\n"
                  f"{result.equivalency.describe()}; source {result.source}", fontsize=9)
-    polar = out / "esal_polar.png"
-    fig.savefig(polar, dpi=120, bbox_inches="tight")
-    plt.close(fig)
+    polar = save(fig, out / "esal_polar.png", layout=False, dpi=120, bbox_inches="tight")
 
     fig, ax = plt.subplots(figsize=(9.0, 4.0))
     deg = centre / DEG
@@ -281,19 +281,14 @@ def plot_esal(result: dm.DamageResult, stations, out: Path) -> list[Path]:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title(f"ESAL per station, unrolled; {result.equivalency.describe()}", fontsize=9)
-    unrolled = out / "esal_unrolled.png"
-    fig.savefig(unrolled, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return [polar, unrolled]
+    return [polar, save(fig, out / "esal_unrolled.png", layout=False, dpi=120, bbox_inches="tight")]
 
 
 def plot_spectrum(result: dm.DamageResult, axle_1kN, mepdg, out: Path) -> Path:
     """Axle-load spectrum of the run: 1 kN bins and the MEPDG single-axle categories."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from aptlab.plots import pyplot, save
 
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11.0, 4.0))
+    fig, (a1, a2) = pyplot().subplots(1, 2, figsize=(11.0, 4.0))
     if len(axle_1kN):
         total = axle_1kN.groupby("bin_lo_kN")["count"].sum()
         a1.bar(total.index + 0.5, total.to_numpy(), width=1.0)
@@ -307,7 +302,4 @@ def plot_spectrum(result: dm.DamageResult, axle_1kN, mepdg, out: Path) -> Path:
     a2.set_xlabel("MEPDG single-axle category [kip] (3-40 by 1)")
     a2.set_ylabel("axles (all stations)")
     fig.suptitle(f"Axle-load spectrum; source {result.source}", fontsize=10)
-    path = out / "load_spectrum.png"
-    fig.savefig(path, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    return save(fig, out / "load_spectrum.png", layout=False, dpi=120, bbox_inches="tight")

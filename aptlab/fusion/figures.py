@@ -17,9 +17,9 @@ def write_error_bands(measured: RunLog, estimate: RunLog, out_dir: str | Path, h
     across) with the estimate's error against the truth [N] inside its +-2 sigma band, and
     the share of samples the band covers in the title. ``hubs`` are the trolleys whose hub
     transducers the filter saw; the first ``skip_s`` seconds (the filter's start) are left out."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from aptlab.plots import pyplot, save
+
+    plt = pyplot()
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -48,9 +48,5 @@ def write_error_bands(measured: RunLog, estimate: RunLog, out_dir: str | Path, h
         for ax in grid[-1]:
             ax.set_xlabel("time since start of run [s]")
         grid[0, 0].legend(loc="upper right", fontsize=8)
-        fig.tight_layout()
-        path = out / f"{axis}_error.png"
-        fig.savefig(path)
-        plt.close(fig)
-        written.append(path)
+        written.append(save(fig, out / f"{axis}_error.png"))
     return written

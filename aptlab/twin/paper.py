@@ -206,9 +206,9 @@ def _plot(name: str, t: pd.DataFrame, ax) -> str:
 def write_paper(facility: Facility, out_dir: str | Path, quick: bool = False,
                 progress: Callable[[str], None] | None = None) -> list[Path]:
     """Write Figs 10-17 as PNG plots with their data as CSV into ``out_dir``; the paths."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from aptlab.plots import pyplot, save
+
+    plt = pyplot()
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -225,11 +225,7 @@ def write_paper(facility: Facility, out_dir: str | Path, quick: bool = False,
         ax.legend(loc="best", fontsize=8)
         fig.text(0.99, 0.01, f"aptlab twin, facility: {facility.facility_id}", ha="right",
                  va="bottom", fontsize=7, color="0.4")
-        fig.tight_layout()
-        path = out / f"{name}.png"
-        fig.savefig(path)
-        plt.close(fig)
-        written.append(path)
+        written.append(save(fig, out / f"{name}.png"))
         if progress is not None:
             progress(name)
     return written
