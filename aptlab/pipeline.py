@@ -26,7 +26,7 @@ from aptlab import config as cfg
 from aptlab.damage import DamageResult, LoadEquivalency, damage_from_runlog
 from aptlab.errors import AptlabError, ConfigError, InputError
 from aptlab.facility import Facility, load_facility
-from aptlab.runlog import SETPOINT, SHAFT_STATE, RunLog, Topic, parse_wheel_topic, safe_run_id
+from aptlab.runlog import SETPOINT, SHAFT_STATE, SIDES, RunLog, Topic, parse_wheel_topic, safe_run_id
 from aptlab.units import INCH, NS_PER_S
 
 log = logging.getLogger(__name__)
@@ -393,7 +393,12 @@ def fuse_run(runlog: RunLog, modelled: RunLog, facility: Facility, config: Pipel
         rates = {i: (0.0, 0.0) for i in update.consistent}
         rates.update({f.trolley: (f.log_sigma["spring_scale"], f.log_sigma["damper_scale"])
                       for f in update.fits})
-    return fuse(runlog, modelled, facility, hide_hubs=hide_hubs, suspension_uncertainty=rates), update
+    forces = None
+    if update is not None:
+        forces = {f"{f.trolley}/{s}/{a}": f.force_variance_N2(s, a)
+                  for f in update.fits for s in SIDES for a in ("fx_N", "fy_N", "fz_N")}
+    return fuse(runlog, modelled, facility, hide_hubs=hide_hubs, suspension_uncertainty=rates,
+                twin_force_variance=forces), update
 
 
 def _twin_job(path: str, config_dict: dict[str, Any]):

@@ -131,16 +131,34 @@ def test_trolleys_without_hub_transducers_meet_the_targets(runs, fused, trolley)
                           "the discrepancy model's 1 N floors: coverage 0.993-1.000; class "
                           "C + A: fz 0.964-0.986 on trolleys 3 and 4 (inside), 1.000 on 2 (one "
                           "draw per trolley of the update's rate errors, constants of the run, "
-                          "0.4-0.6 of their sigmas on trolley 2), fy 0.35-1.00 (trolley 2 0.35: "
-                          "the side force's wheel-hop part, 7.6 N, identified at its 1 N floor; "
-                          "trolleys 3-4 1.000); seeds 6-11 (session 10): 13 of 36 fz and 5 of 36 "
-                          "fy cells in band, pooled 0.951 and 0.621 (see docs/fusion.md)", strict=False)
+                          "0.4-0.6 of their sigmas on trolley 2), fy 1.000 (the twin's factors' "
+                          "part, TWIN_ONLY_AXES, 11-36 N against errors of 8-20 N; 0.35 on "
+                          "trolley 2 without it); seeds 6-11 (session 11): 13 of 36 fz and 1 "
+                          "of 36 fy cells in band, pooled 0.952 and 0.958 (fy NEES 0.76, was "
+                          "20.8; see docs/fusion.md)", strict=False)
 @pytest.mark.parametrize("trolley", [2, 3, 4])
 def test_two_sigma_coverage_between_90_and_99_percent(runs, fused, trolley):
     for side in SIDES:
         for axis in ("fz_N", "fy_N"):
             _, _, cover, _ = errors(runs, fused, trolley, side, axis)
             assert 0.90 <= cover <= 0.99, (side, axis, cover)
+
+
+@pytest.mark.parametrize("trolley", [2, 3, 4])
+def test_a_side_force_without_a_hub_states_its_twins_factor_uncertainty(runs, fused, trolley):
+    """Without a hub a wheel's fy is its updated twin's: the tie rod sees the pair's sum
+    times 0.36 beside 50-67 N of its relation's error, and the side force's error is
+    what the update's factors leave (class C trolley 3: 24-26 N off the updated twin,
+    7.4-7.6 N with the true factors). The estimate's sigma holds that part
+    (``TWIN_ONLY_AXES``): the error over sigma is at most 1.5 in RMS. Without it
+    trolley 2's sigma was 1.7 N against 7.5 N of error (4.4), and over class C seeds
+    3 and 6-11 the pooled NEES was 18.8."""
+    _, measured, _ = runs
+    for side in SIDES:
+        truth = measured.topic(truth_contact_topic(trolley, side)).fields["fy_N"][SKIP]
+        est = fused.estimate.topic(estimate_topic(trolley, side))
+        z = (est.fields["fy_N"][SKIP] - truth) / est.fields["fy_N_sigma"][SKIP]
+        assert np.sqrt(np.mean(z**2)) <= 1.5, (side, np.sqrt(np.mean(z**2)))
 
 
 @pytest.mark.parametrize("trolley", [2, 3, 4])

@@ -2,12 +2,14 @@
 and tyre factors against a simulated rig whose factors are known."""
 
 import numpy as np
+import pytest
 import scipy.signal
 
 from aptlab.pipeline import PipelineConfig, run_twin, update_run_twin
-from aptlab.runlog import SHAFT_STATE
+from aptlab.runlog import SHAFT_STATE, SIDES, truth_contact_topic
+from aptlab.twin.sim import TrolleyVariation
 from aptlab.twin.scenario import scenario_from_dict, simulate_scenario
-from aptlab.twin.updating import debiased_score_covariance, score_covariance
+from aptlab.twin.updating import PARAMETERS, debiased_score_covariance, score_covariance
 
 BASE = {
     "format_version": 1, "name": "update-test", "duration_s": 8.0, "seed": 5,
@@ -31,9 +33,15 @@ def test_a_healthy_machine_costs_no_twin_run():
     assert update.simulations == 0 and update.modelled is modelled
 
 
-def test_a_stiffer_spring_on_a_random_road_is_found_and_the_others_left_alone():
+@pytest.fixture(scope="module")
+def stiffer_spring():
+    """The update of a rig with its spring x1.2 on trolley 4 only, and the nominal twin."""
+    return update_of({"trolley": [{"trolley": 4, "spring_scale": 1.2}]})
+
+
+def test_a_stiffer_spring_on_a_random_road_is_found_and_the_others_left_alone(stiffer_spring):
     """ISO 8608 class C/B roads (broadband), spring x1.2 on trolley 4 only."""
-    update, modelled = update_of({"trolley": [{"trolley": 4, "spring_scale": 1.2}]})
+    update, modelled = stiffer_spring
     assert update.consistent == [1, 2, 3]
     # the updated twin covers the whole run, to its last sample, as the nominal one does
     assert np.array_equal(update.modelled.topic(SHAFT_STATE).t_ns, modelled.topic(SHAFT_STATE).t_ns)
@@ -43,6 +51,33 @@ def test_a_stiffer_spring_on_a_random_road_is_found_and_the_others_left_alone():
     assert np.allclose(got, [1.0, 1.2, 1.0], rtol=0.01), got
     assert fit.stroke_rms_after_m < 0.05 * fit.stroke_rms_before_m
     assert all(0.0 < s < 0.05 for s in fit.log_sigma.values())
+
+
+def test_the_factors_force_moments_predict_a_perturbed_twins_contact_forces(stiffer_spring):
+    """The delta method of ``force_variance_N2``: the moments of the contact forces'
+    derivatives by the factors, taken from the fit's finite differences, give the RMS
+    change of the twin's contact forces over the window when the factors move by
+    delta, sqrt(delta^T G delta), to 15 % of a twin run with the factors so moved (the
+    forces are close to linear in the logarithms over a few per cent)."""
+    update, modelled = stiffer_spring
+    (fit,) = update.fits
+    delta = np.array([0.05, -0.03, 0.05])                  # damper, spring, tyre logarithms
+    moved = TrolleyVariation(4, **{p: fit.factors[p] * np.exp(d) for p, d in zip(PARAMETERS, delta)})
+    scn = scenario_from_dict({**BASE, "real": {"trolley": [{"trolley": 4, "spring_scale": 1.2}]}}, source="test")
+    measured = simulate_scenario(scn)
+    run = run_twin(measured, scn.facility, PipelineConfig(), (moved,), update.window_s)
+    at = update.modelled
+    for side in SIDES:
+        was, now = at.topic(truth_contact_topic(4, side)), run.topic(truth_contact_topic(4, side))
+        n = min(len(was), len(now))
+        keep = was.t_ns[:n] >= was.t_ns[0] + 2e9
+        for axis in ("fz_N", "fy_N"):
+            actual = np.sqrt(np.mean((now.fields[axis][:n] - was.fields[axis][:n])[keep] ** 2))
+            G = fit.force_moments[f"{side}/{axis}"]
+            predicted = np.sqrt(delta @ G @ delta)
+            assert predicted == pytest.approx(actual, rel=0.15), (side, axis, predicted, actual)
+    assert fit.force_variance_N2("left", "fz_N") == pytest.approx(
+        np.trace(fit.log_covariance @ fit.force_moments["left/fz_N"]))
 
 
 def test_score_covariance_of_a_coloured_residual_matches_its_spread_over_draws():

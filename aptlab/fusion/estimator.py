@@ -674,6 +674,14 @@ def autocovariance_least_squares(model: LinearModel, innovation: np.ndarray, lag
     return weights[:len(Q_parts)], weights[len(Q_parts):]
 
 
+TWIN_ONLY_AXES = ("fy_N", "fx_N")
+"""Axes whose estimate on a wheel without a hub is the twin's, as good as its updated
+factors (:func:`fuse`): no sensor resolves the error those make. On class C (seed 3)
+trolley 3's side force is 24-26 N off the updated twin, 7.4-7.6 N with the true factors;
+one standard deviation of the fitted tyre stiffness (10 %) moves it by 31-33 N, and the
+tie rod sees a pair's sum times 0.36 beside its 50-67 N of relation error."""
+
+
 PAIRED_AXES = ("fy_N",)
 """Axes whose parts share one identified weight per trolley and part (:func:`_identify_noise`):
 a tie rod measures its pair's sum of fy, and the two wheels' twins err alike (class C,
@@ -801,12 +809,17 @@ def _identified_model_ok(found: LinearModel, first: LinearModel) -> bool:
 
 def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
          hide_hubs: tuple[int, ...] = (), smooth: bool = True,
-         suspension_uncertainty: dict[int, tuple[float, float]] | None = None) -> FusionResult:
+         suspension_uncertainty: dict[int, tuple[float, float]] | None = None,
+         twin_force_variance: dict[str, float] | None = None) -> FusionResult:
     """Estimate every wheel's contact forces with their standard deviations.
 
     ``modelled`` is the twin's run of the same scenario (its topics as the DAQ's, plus
     the truth contact topics: the twin's contact forces). ``hide_hubs`` withholds those
     trolleys' hub transducers from the filter (to check it against them).
+    ``twin_force_variance`` ("i/side/axis" [N^2]) is the variance the twin's contact
+    forces owe to the uncertainty of its updated factors
+    (:meth:`~aptlab.twin.updating.TrolleyFit.force_variance_N2`); it is added to the
+    estimate's of the axes of :data:`TWIN_ONLY_AXES` on a wheel without a hub.
     """
     n = facility.geometry.n_trolleys
     cal = calibrate(modelled, facility, frozenset(f"{i}/{s}" for i in range(1, n + 1) for s in SIDES
@@ -1170,6 +1183,9 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
         for a in AXES:
             if f"{i}/{s}/{a}" in resonant_unseen:
                 var[r * len(AXES) + AXES.index(a)] += resonant_unseen[f"{i}/{s}/{a}"].sigma_N ** 2
+        if (i, s) not in hubbed:                      # the twin's factors' part
+            for a in TWIN_ONLY_AXES:
+                var[r * len(AXES) + AXES.index(a)] += (twin_force_variance or {}).get(f"{i}/{s}/{a}", 0.0)
         if (i, s) in rate_unseen:
             x = on_time_base(t, measured.topics[suspension_topic(i, s)], "stroke_m")
             var[r * len(AXES) + AXES.index("fz_N")] += rate_error_variance(x, dt, *rate_unseen[(i, s)])

@@ -40,7 +40,7 @@ import numpy as np
 
 from aptlab.align import align_by_angle, on_time_base
 from aptlab.noise import noise_variance
-from aptlab.runlog import SHAFT_STATE, SIDES, RunLog, suspension_topic
+from aptlab.runlog import SHAFT_STATE, SIDES, RunLog, suspension_topic, truth_contact_topic
 from aptlab.twin.sim import TrolleyVariation
 
 PARAMETERS = ("damper_scale", "spring_scale", "tyre_stiffness_scale")
@@ -63,6 +63,9 @@ CONSISTENT = 3.0
 """A trolley whose stroke residual against the nominal twin is within this many times
 its transducers' noise [-] is explained by the model and not fitted."""
 
+FORCE_AXES = ("fx_N", "fy_N", "fz_N")
+"""The contact forces whose sensitivities to the factors the update keeps."""
+
 Simulate = Callable[[Sequence[TrolleyVariation], float | None], RunLog]
 """The twin of the run with these variations over its first ``duration_s`` seconds
 (None: the whole run)."""
@@ -78,6 +81,22 @@ class TrolleyFit:
     stroke_rms_before_m: float
     stroke_rms_after_m: float
     samples: int
+    log_covariance: np.ndarray | None = field(default=None, repr=False)
+    """(p, p) covariance of the factors' logarithms, in :data:`PARAMETERS`' order."""
+    force_moments: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    """Per "side/axis" of :data:`FORCE_AXES`, the mean over the fit's window of
+    :math:`g g^T`, g (p,) the twin's contact force's derivatives by the factors'
+    logarithms [N^2]."""
+
+    def force_variance_N2(self, side: str, axis: str) -> float:
+        r"""Variance [N^2] that the factors' uncertainty gives the twin's contact force of
+        one wheel and axis, averaged over the fit's window: the first-order propagation
+        :math:`\overline{g^T \Sigma g} = \mathrm{tr}(\Sigma\, \overline{g g^T})`
+        (the delta method; ISO/IEC Guide 98-3:2008, GUM, sec. 5.1.2). 0 where unknown."""
+        G = self.force_moments.get(f"{side}/{axis}")
+        if G is None or self.log_covariance is None:
+            return 0.0
+        return float(np.trace(self.log_covariance @ G))
 
 
 @dataclass
@@ -347,17 +366,34 @@ class _GaussianLike:
 
 
 def _jacobian(strokes: _Strokes, simulate: Simulate, theta: np.ndarray, window_s: float,
-              y: list[np.ndarray], h: float = PERTURBATION) -> list[np.ndarray]:
+              at: RunLog, h: float = PERTURBATION, skip_s: float = 0.0
+              ) -> tuple[list[np.ndarray], list[dict[str, np.ndarray]]]:
     """Per trolley, d(stroke response)/d(theta) by a difference of step ``h`` from
-    ``theta``, whose responses are ``y``: one simulation per parameter, all trolleys at once."""
+    ``theta``, whose run is ``at``: one simulation per parameter, all trolleys at once.
+    Also per trolley the contact forces' moments of :attr:`TrolleyFit.force_moments`,
+    from ``skip_s`` to ``window_s`` of the same runs."""
+    base = strokes.twin(at)
+    y = [strokes.response(i, base) for i in strokes.trolleys]
     J = [np.empty((len(v), len(PARAMETERS))) for v in y]
+    columns: dict[tuple[int, str, str], list[np.ndarray]] = {}
     for j in range(len(PARAMETERS)):
         th = theta.copy()
         th[:, j] += h
-        tw = strokes.twin(simulate(_variations(strokes.trolleys, th), window_s))
+        run = simulate(_variations(strokes.trolleys, th), window_s)
+        tw = strokes.twin(run)
         for k, i in enumerate(strokes.trolleys):
             J[k][:, j] = (strokes.response(i, tw) - y[k]) / h
-    return J
+            for s in SIDES:                       # the twin's runs share one time base
+                was, now = at.topic(truth_contact_topic(i, s)), run.topic(truth_contact_topic(i, s))
+                n = min(len(was), len(now))
+                keep = was.t_ns[:n] >= was.t_ns[0] + skip_s * 1e9
+                for a in FORCE_AXES:
+                    columns.setdefault((i, s, a), []).append((now.fields[a][:n][keep] - was.fields[a][:n][keep]) / h)
+    moments = []
+    for i in strokes.trolleys:
+        g = {f"{s}/{a}": np.column_stack(columns[(i, s, a)]) for s in SIDES for a in FORCE_AXES}
+        moments.append({key: x.T @ x / max(len(x), 1) for key, x in g.items()})
+    return J, moments
 
 
 def update_twin(measured: RunLog, n_trolleys: int, simulate: Simulate, *,
@@ -405,7 +441,7 @@ def update_twin(measured: RunLog, n_trolleys: int, simulate: Simulate, *,
     n_t, n_p = len(trolleys), len(PARAMETERS)
     best = np.zeros((n_t, n_p))
     r0 = [strokes.residual(i, tw) for i in trolleys]
-    J = _jacobian(strokes, simulate, best, window_s, [strokes.response(i, tw) for i in trolleys])
+    J, moments = _jacobian(strokes, simulate, best, window_s, base, skip_s=skip_s)
     simulations += n_p
     best_rss = np.array([float(r @ r) for r in r0])
     residuals = list(r0)
@@ -439,9 +475,8 @@ def update_twin(measured: RunLog, n_trolleys: int, simulate: Simulate, *,
             if at_best is None:
                 at_best = simulate(_variations(trolleys, best), window_s)
                 simulations += 1
-            tw = strokes.twin(at_best)
             h = max(FINE_PERTURBATION, min(abs(PERTURBATION), float(np.abs(step).max())))
-            J = _jacobian(strokes, simulate, best, window_s, [strokes.response(i, tw) for i in trolleys], -h)
+            J, moments = _jacobian(strokes, simulate, best, window_s, at_best, -h, skip_s)
             simulations += n_p
     fits = []
     for k, i in enumerate(trolleys):
@@ -456,7 +491,8 @@ def update_twin(measured: RunLog, n_trolleys: int, simulate: Simulate, *,
         cov = A_inv @ (M / sigma2**2 + np.eye(n_p) / PRIOR_LOG_SIGMA**2) @ A_inv
         fits.append(TrolleyFit(i, {p: float(math.exp(best[k, j])) for j, p in enumerate(PARAMETERS)},
                                {p: float(math.sqrt(cov[j, j])) for j, p in enumerate(PARAMETERS)},
-                               float(np.sqrt(np.mean(r0[k] ** 2))), float(np.sqrt(best_rss[k] / n)), n))
+                               float(np.sqrt(np.mean(r0[k] ** 2))), float(np.sqrt(best_rss[k] / n)), n,
+                               cov, moments[k]))
     whole_run = at_best is not None and (at_best is baseline or window_s >= run_s)
     if not whole_run:
         at_best = simulate(_variations(trolleys, best), None)
