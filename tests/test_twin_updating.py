@@ -24,11 +24,11 @@ def update_of(real):
     measured = simulate_scenario(scn)
     config = PipelineConfig()
     modelled = run_twin(measured, scn.facility, config)
-    return update_run_twin(measured, modelled, scn.facility, config), modelled
+    return update_run_twin(measured, modelled, scn.facility, config), modelled, measured, scn.facility
 
 
 def test_a_healthy_machine_costs_no_twin_run():
-    update, modelled = update_of({})
+    update, modelled, _, _ = update_of({})
     assert update.consistent == [1, 2, 3, 4] and not update.fits
     assert update.simulations == 0 and update.modelled is modelled
 
@@ -41,7 +41,7 @@ def stiffer_spring():
 
 def test_a_stiffer_spring_on_a_random_road_is_found_and_the_others_left_alone(stiffer_spring):
     """ISO 8608 class C/B roads (broadband), spring x1.2 on trolley 4 only."""
-    update, modelled = stiffer_spring
+    update, modelled, _, _ = stiffer_spring
     assert update.consistent == [1, 2, 3]
     # the updated twin covers the whole run, to its last sample, as the nominal one does
     assert np.array_equal(update.modelled.topic(SHAFT_STATE).t_ns, modelled.topic(SHAFT_STATE).t_ns)
@@ -59,13 +59,11 @@ def test_the_factors_force_moments_predict_a_perturbed_twins_contact_forces(stif
     change of the twin's contact forces over the window when the factors move by
     delta, sqrt(delta^T G delta), to 15 % of a twin run with the factors so moved (the
     forces are close to linear in the logarithms over a few per cent)."""
-    update, modelled = stiffer_spring
+    update, _, measured, facility = stiffer_spring
     (fit,) = update.fits
     delta = np.array([0.05, -0.03, 0.05])                  # damper, spring, tyre logarithms
     moved = TrolleyVariation(4, **{p: fit.factors[p] * np.exp(d) for p, d in zip(PARAMETERS, delta)})
-    scn = scenario_from_dict({**BASE, "real": {"trolley": [{"trolley": 4, "spring_scale": 1.2}]}}, source="test")
-    measured = simulate_scenario(scn)
-    run = run_twin(measured, scn.facility, PipelineConfig(), (moved,), update.window_s)
+    run = run_twin(measured, facility, PipelineConfig(), (moved,), update.window_s)
     at = update.modelled
     for side in SIDES:
         was, now = at.topic(truth_contact_topic(4, side)), run.topic(truth_contact_topic(4, side))
