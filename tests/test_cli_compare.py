@@ -68,6 +68,10 @@ def test_evaluate_reports_fusion_against_truth(run, tmp_path):
     assert text.returncode == 0, text.stderr
     assert "peak loads" in text.stdout and "NEES" in text.stdout and "innovations" in text.stdout
     out = json.loads((tmp_path / "evaluation.json").read_text())
+    assert out["twin_update"]["trolleys"]              # trolley 2, the worn damper, is fitted
+    for f in out["twin_update"]["trolleys"]:          # what the fitted factors leave the twin's forces
+        assert all(f[f"{s}_{a}_factor_sigma_N"] > 0.0 for s in ("left", "right") for a in ("fx", "fy", "fz")), f
+    assert "uncertain by these factors" in text.stdout
     assert len((tmp_path / "evaluation.csv").read_text().splitlines()) == 1 + 24
     for axis in ("fz_N", "fy_N"):                  # a panel per wheel: 4 x 2, of this size
         assert Image.open(tmp_path / f"{axis}_error.png").size == (1200, 940)

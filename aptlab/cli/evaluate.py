@@ -58,7 +58,9 @@ def run(args: argparse.Namespace) -> int:
         for f in update["trolleys"]:
             print(f"  trolley {f['trolley']}: damper x{f['damper_scale']:.3f}, spring x{f['spring_scale']:.3f}, "
                   f"tyre x{f['tyre_stiffness_scale']:.3f}; stroke residual "
-                  f"{f['stroke_rms_before_m'] * 1e3:.3f} -> {f['stroke_rms_after_m'] * 1e3:.3f} mm")
+                  f"{f['stroke_rms_before_m'] * 1e3:.3f} -> {f['stroke_rms_after_m'] * 1e3:.3f} mm; "
+                  f"its twin's fy {f['left_fy_factor_sigma_N']:.1f} / {f['right_fy_factor_sigma_N']:.1f} N "
+                  f"uncertain by these factors")
     pooled = summary["pooled_without_hubs"]
     if pooled:
         print("\nwheels without hub transducers, pooled: " + " | ".join(

@@ -120,6 +120,8 @@ class TwinUpdate:
                 "window_s": self.window_s, "consistent": list(self.consistent),
                 "trolleys": [{"trolley": f.trolley, **f.factors,
                               **{f"{k}_log_sigma": v for k, v in f.log_sigma.items()},
+                              **{f"{s}_{a.removesuffix('_N')}_factor_sigma_N": math.sqrt(f.force_variance_N2(s, a))
+                                 for s in SIDES for a in FORCE_AXES},
                               "stroke_rms_before_m": f.stroke_rms_before_m,
                               "stroke_rms_after_m": f.stroke_rms_after_m, "samples": f.samples}
                              for f in self.fits]}
