@@ -9,7 +9,11 @@ loads), the NEES, the median error over sigma and how many wheel-axis cells fall
 90-99 %. Two splits that the rig's known factors allow: the twin update's (each fitted
 factor's error over its stated sigma, all trolleys), and fz's error without hubs into the
 update's rates' part (``u_k c1 s + u_c c2 s'``, against what ``rate_error_variance``
-states for it) and the rest (against the filter's own variance). About 90 s a seed.
+states for it) and the rest (against the filter's own variance). And the road the twin
+does not know, seen by place: each trolley's fz discrepancy (truth less the updated
+twin) against trolley 1's where trolley 1 passed the same place (the damage module's
+``theta_shaft + (i - 1) 2 pi / n``), as a correlation, and the fz error of the twin plus
+trolley 1's fused discrepancy so carried, beside the filter's. About 90 s a seed.
 
     python benchmarks/fusion_seeds.py [--seeds 6 7 8 9 10 11]
 """
@@ -31,7 +35,7 @@ from aptlab.twin.scenario import scenario_from_dict, simulate_scenario
 SCENARIO = Path(__file__).resolve().parents[1] / "data" / "scenarios" / "fusion_class_c.toml"
 SKIP = 1000                                       # the filter's first second, as the tests
 TROLLEYS = (2, 3, 4)
-AXES = ("fz_N", "fy_N")
+AXES = ("fz_N", "fy_N", "fx_N")
 
 
 def one_seed(seed: int) -> tuple[float, tuple[float, float], dict[str, np.ndarray]]:
@@ -83,8 +87,35 @@ def one_seed(seed: int) -> tuple[float, tuple[float, float], dict[str, np.ndarra
                 rows.append((np.mean(inside), np.sqrt(np.mean(e**2)), np.median(sigma), np.mean(inside[peak]),
                              np.mean((e / sigma) ** 2)))
         out[axis] = np.array(rows)
+    out["place"] = np.array(place_study(measured, update.modelled, fused, scn.facility.geometry.n_trolleys))
     c = fused.consistency
     return c.nis_mean, c.nis_band, out
+
+
+def place_study(measured, updated, fused, n: int) -> list[tuple[float, float, float]]:
+    """Per wheel of :data:`TROLLEYS`: (the correlation of its fz discrepancy with trolley
+    1's at the same place, the fz error RMS of its updated twin plus trolley 1's fused
+    discrepancy at that place, the fused fz error RMS over the same samples) [-, N, N]."""
+    angle = np.unwrap(measured.topic(SHAFT_STATE).fields["angle_rad"])
+    rows = []
+    for side in SIDES:
+        def discrepancy(i, of):
+            twin = updated.topic(truth_contact_topic(i, side))
+            return of - np.interp(measured.topic(truth_contact_topic(i, side)).t_ns, twin.t_ns, twin.fields["fz_N"])
+        first_true = discrepancy(1, measured.topic(truth_contact_topic(1, side)).fields["fz_N"])
+        first_fused = discrepancy(1, fused.estimate.topic(estimate_topic(1, side)).fields["fz_N"])
+        for i in TROLLEYS:
+            place = angle + (i - 1) * 2 * np.pi / n
+            ok = (place >= angle[SKIP]) & (place <= angle[-1])
+            ok[:SKIP] = False
+            truth = measured.topic(truth_contact_topic(i, side)).fields["fz_N"]
+            own = discrepancy(i, truth)
+            carried = np.interp(place[ok], angle, first_fused)
+            r = float(np.corrcoef(own[ok], np.interp(place[ok], angle, first_true))[0, 1])
+            mapped = np.sqrt(np.mean((own[ok] - carried) ** 2))
+            e = fused.estimate.topic(estimate_topic(i, side)).fields["fz_N"][ok] - truth[ok]
+            rows.append((r, float(mapped), float(np.sqrt(np.mean(e**2)))))
+    return rows
 
 
 def main() -> None:
@@ -114,6 +145,11 @@ def main() -> None:
     rates, stated, rest, own = np.sqrt(np.concatenate([out["split"] for _, _, out in results]).mean(axis=0))
     print(f"  fz without hubs, RMS: the update's rates' part {rates:.1f} N (stated {stated:.1f}), "
           f"the rest {rest:.1f} N (the filter's own sigma {own:.1f})")
+    place = np.concatenate([out["place"] for _, _, out in results])
+    print(f"  fz by place against trolley 1 (the road the twin does not know): correlation "
+          f"{place[:, 0].min():.2f}-{place[:, 0].max():.2f} (median {np.median(place[:, 0]):.2f}); the twin plus "
+          f"trolley 1's fused discrepancy there {np.sqrt(np.mean(place[:, 1] ** 2)):.1f} N RMS off, the "
+          f"filter {np.sqrt(np.mean(place[:, 2] ** 2)):.1f} N")
 
 
 if __name__ == "__main__":
