@@ -6,14 +6,19 @@ does not know), simulated, the twin run and updated, fused. Prints per seed the 
 NIS against its band and, for trolleys 2-4, the 2-sigma coverage of fz and fy per wheel;
 then, over the seeds, the pooled coverage (over the runs and at each wheel's 5 % largest
 loads), the NEES, the median error over sigma and how many wheel-axis cells fall inside
-90-99 %. Two splits that the rig's known factors allow: the twin update's (each fitted
-factor's error over its stated sigma, all trolleys), and fz's error without hubs into the
-update's rates' part (``u_k c1 s + u_c c2 s'``, against what ``rate_error_variance``
-states for it) and the rest (against the filter's own variance). And the road the twin
-does not know, seen by place: each trolley's fz discrepancy (truth less the updated
-twin) against trolley 1's where trolley 1 passed the same place (the damage module's
-``theta_shaft + (i - 1) 2 pi / n``), as a correlation, and the fz error of the twin plus
-trolley 1's fused discrepancy so carried, beside the filter's. About 90 s a seed.
+90-99 %, and each wheel's coverage over the runs. Two splits that the rig's known
+factors allow: the twin update's (each fitted factor's error over its stated sigma, all
+trolleys), and fz's error without hubs into the update's rates' part (``u_k c1 s + u_c
+c2 s'``, against what ``rate_error_variance`` states for it) and the rest (against the
+filter's own variance). And the road the twin does not know, seen by place: each
+trolley's fz discrepancy (truth less the updated twin) against trolley 1's where trolley
+1 passed the same place (the damage module's ``theta_shaft + (i - 1) 2 pi / n``), as a
+correlation, and the fz error of the twin plus trolley 1's fused discrepancy so carried,
+beside the filter's. And the road the twin does not know, seen in the update: each
+fitted factor's error (its logarithm) on trolleys 2-4 against trolley 1's on the same
+run, and what trolley 1's hub measures of its own rates' error (its fused fz with the
+hub less with the hub hidden, regressed on ``c1 s`` and ``c2 s'``, against the rig's).
+About 150 s a seed.
 
     python benchmarks/fusion_seeds.py [--seeds 6 7 8 9 10 11]
 """
@@ -53,7 +58,8 @@ def one_seed(seed: int) -> tuple[float, tuple[float, float], dict[str, np.ndarra
     log_error = {i: [math.log(f.factors[p] / real.get(i, {}).get(p, 1.0)) for p in PARAMETERS]
                  for i, f in fits.items()}
     out = {"update": np.array([[e / fits[i].log_sigma[p] for e, p in zip(log_error[i], PARAMETERS)]
-                               for i in fits])}
+                               for i in fits]),
+           "log_error": np.array([log_error.get(i, [np.nan] * len(PARAMETERS)) for i in (1, *TROLLEYS)])}
     t = measured.topic(SHAFT_STATE).t_ns
     dt = float(np.median(np.diff(t))) * 1e-9
     split = []
@@ -88,6 +94,8 @@ def one_seed(seed: int) -> tuple[float, tuple[float, float], dict[str, np.ndarra
                              np.mean((e / sigma) ** 2)))
         out[axis] = np.array(rows)
     out["place"] = np.array(place_study(measured, update.modelled, fused, scn.facility.geometry.n_trolleys))
+    hidden, _ = fuse_run(measured, modelled, scn.facility, PipelineConfig(), hide_hubs=(1,), update=update)
+    out["hub_rates"] = np.array(hub_rates(measured, fused, hidden, dt))
     c = fused.consistency
     return c.nis_mean, c.nis_band, out
 
@@ -118,6 +126,27 @@ def place_study(measured, updated, fused, n: int) -> list[tuple[float, float, fl
     return rows
 
 
+def hub_rates(measured, fused, hidden, dt: float) -> list[tuple[float, float, float, float]]:
+    """Per wheel of trolley 1: (its spring's and damper's relative error against the
+    updated twin as its hub measures it, as the rig's truth gives it) [-]: the fused fz
+    less the fused fz with the hub hidden (the strokes' part, which the rates' error does
+    not drive), and the truth less the latter, each regressed on ``c1 s`` and ``c2 s'``."""
+    t = measured.topic(SHAFT_STATE).t_ns
+    rows = []
+    for side in SIDES:
+        _, c1, c2, _ = hidden.calibration.stroke_dynamics[f"1/{side}"]
+        s = on_time_base(t, measured.topics[suspension_topic(1, side)], "stroke_m")
+        s = s - np.nanmean(s)
+        X = np.column_stack([c1 * s, c2 * np.gradient(s, dt)])[SKIP:]
+        strokes = hidden.estimate.topic(estimate_topic(1, side)).fields["fz_N"][SKIP:]
+        hub = fused.estimate.topic(estimate_topic(1, side)).fields["fz_N"][SKIP:] - strokes
+        truth = measured.topic(truth_contact_topic(1, side)).fields["fz_N"][SKIP:] - strokes
+        ok = np.all(np.isfinite(X), axis=1)
+        (k_hub, c_hub), (k_true, c_true) = (np.linalg.lstsq(X[ok], y[ok], rcond=None)[0] for y in (hub, truth))
+        rows.append((k_hub, k_true, c_hub, c_true))
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[6, 7, 8, 9, 10, 11])
@@ -138,6 +167,9 @@ def main() -> None:
               f"{a[:, 4].mean():.2f}, median error/sigma {np.median(a[:, 1] / a[:, 2]):.2f}, "
               f"error RMS {np.sqrt(np.mean(a[:, 1] ** 2)):.1f} N, cells inside 90-99 %: "
               f"{int(np.sum((cover >= 0.90) & (cover <= 0.99)))} of {len(cover)}")
+        wheel = np.stack([out[axis][:, 0] for _, _, out in results]).mean(axis=0)   # each wheel over the runs
+        print(f"    each wheel's coverage over the {len(results)} runs ({', '.join(f'{i}{s[0]}' for i in TROLLEYS for s in SIDES)}): "
+              + " ".join(f"{c:.3f}" for c in wheel))
     z = np.concatenate([out["update"] for _, _, out in results])
     print(f"  twin update, {len(z)} fits, error over sigma of {' / '.join(PARAMETERS)}: rms "
           + " / ".join(f"{v:.2f}" for v in np.sqrt(np.mean(z**2, axis=0))) + ", within two sigmas "
@@ -150,6 +182,23 @@ def main() -> None:
           f"{place[:, 0].min():.2f}-{place[:, 0].max():.2f} (median {np.median(place[:, 0]):.2f}); the twin plus "
           f"trolley 1's fused discrepancy there {np.sqrt(np.mean(place[:, 1] ** 2)):.1f} N RMS off, the "
           f"filter {np.sqrt(np.mean(place[:, 2] ** 2)):.1f} N")
+    err = np.stack([out["log_error"] for _, _, out in results])        # (seeds, trolleys 1-4, factors)
+    first, rest = np.repeat(err[:, :1], len(TROLLEYS), axis=1).reshape(-1, len(PARAMETERS)), \
+        err[:, 1:].reshape(-1, len(PARAMETERS))
+    fitted = np.all(np.isfinite(first) & np.isfinite(rest), axis=1)
+    first, rest = first[fitted], rest[fitted]
+    print(f"  the update's log-factor errors on trolleys {TROLLEYS[0]}-{TROLLEYS[-1]} against trolley 1's on "
+          f"the same run ({len(rest)} pairs), {' / '.join(PARAMETERS)}: correlation "
+          + " / ".join(f"{np.corrcoef(first[:, k], rest[:, k])[0, 1]:.2f}" for k in range(len(PARAMETERS)))
+          + ", RMS " + " / ".join(f"{v:.3f}" for v in np.sqrt(np.mean(rest**2, axis=0)))
+          + ", less trolley 1's " + " / ".join(f"{v:.3f}" for v in np.sqrt(np.mean((rest - first) ** 2, axis=0))))
+    hub = np.concatenate([out["hub_rates"] for _, _, out in results])
+    print(f"  trolley 1's rates' error as its hub measures it: spring {_pairs(hub[:, 0], hub[:, 1])}; "
+          f"damper {_pairs(hub[:, 2], hub[:, 3])} (hub / rig)")
+
+
+def _pairs(a: np.ndarray, b: np.ndarray) -> str:
+    return ", ".join(f"{x:+.3f}/{y:+.3f}" for x, y in zip(a, b))
 
 
 if __name__ == "__main__":
