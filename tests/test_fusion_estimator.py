@@ -135,7 +135,8 @@ def test_trolleys_without_hub_transducers_meet_the_targets(runs, fused, trolley)
                           "part, TWIN_ONLY_AXES, 11-36 N against errors of 8-20 N; 0.35 on "
                           "trolley 2 without it); seeds 6-11 (session 11): 13 of 36 fz and 1 "
                           "of 36 fy cells in band, pooled 0.952 and 0.958 (fy NEES 0.76, was "
-                          "20.8; see docs/fusion.md)", strict=False)
+                          "20.8); each wheel over seeds 3, 6-11 (session 12): fz 0.929-0.979, "
+                          "fy 0.953-0.977, fx 0.960-0.987, all inside (docs/fusion.md)", strict=False)
 @pytest.mark.parametrize("trolley", [2, 3, 4])
 def test_two_sigma_coverage_between_90_and_99_percent(runs, fused, trolley):
     for side in SIDES:
