@@ -17,7 +17,7 @@ import multiprocessing
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -560,6 +560,53 @@ def replay(path: str | Path, out: str | Path, config: PipelineConfig = PipelineC
     return write_run_recording(runlog, facility, damage, Path(out), config, windows, models)
 
 
+def pooled_without_hubs(table: pd.DataFrame) -> dict[str, dict[str, float]]:
+    """Per axis, an :func:`evaluate_run` table's wheels without hub transducers pooled:
+    the coverages' and NEES' means, the error over sigma's RMS, the wheels' count. One
+    run holds one draw of the twin update's error per trolley, so a single wheel's
+    coverage says less than the pool's."""
+    pooled = {}
+    for axis in ("fz_N", "fy_N", "fx_N") if len(table) else ():
+        g = table[~table["hub"] & (table["axis"] == axis)]
+        if len(g):
+            pooled[axis] = {"coverage_2sigma": float(g["coverage_2sigma"].mean()),
+                            "peak_coverage_2sigma": float(g["peak_coverage_2sigma"].mean()),
+                            "error_over_sigma": float(np.sqrt(np.mean(g["error_over_sigma"] ** 2))),
+                            "nees": float(g["nees"].mean()), "wheels": int(len(g))}
+    return pooled
+
+
+def evaluation_over_runs(tables: Sequence[pd.DataFrame]) -> pd.DataFrame:
+    """Each wheel and axis of several runs' :func:`evaluate_run` tables, over the runs.
+
+    A 2-sigma interval's coverage is a frequency over repetitions [1]_ (sec 5.4): where
+    a run's largest error is a constant of that run (the twin update's factors, fitted
+    once per run), the share of one run's time inside the band is decided by that
+    constant's one draw, and only the runs together say whether the interval holds what
+    it states (docs/fusion.md: class C, seven runs, 0.67-1.00 per run and 0.93-0.99 over
+    them). The samples of all runs are pooled: coverages and NEES as their means weighted
+    by the samples (the peak loads' by theirs), the error's and the sigma's RMS over all
+    samples and their ratio; ``runs`` counts the runs that have the wheel.
+
+    .. [1] Y. Bar-Shalom, X. R. Li, T. Kirubarajan, "Estimation with Applications to
+       Tracking and Navigation", Wiley 2001.
+    """
+    rows = []
+    for (trolley, side, axis, hub), g in pd.concat(list(tables)).groupby(
+            ["trolley", "side", "axis", "hub"], sort=False):
+        n, n_peak = g["samples"].to_numpy(float), g["peak_samples"].to_numpy(float)
+        error = float(np.sqrt(np.average(g["error_rms_N"] ** 2, weights=n)))
+        sigma = float(np.sqrt(np.average(g["sigma_rms_N"] ** 2, weights=n)))
+        rows.append({"trolley": trolley, "side": side, "axis": axis, "hub": bool(hub), "runs": len(g),
+                     "coverage_2sigma": float(np.average(g["coverage_2sigma"], weights=n)),
+                     "peak_coverage_2sigma": float(np.average(g["peak_coverage_2sigma"], weights=n_peak))
+                     if n_peak.sum() > 0 else float("nan"),
+                     "error_rms_N": error, "sigma_rms_N": sigma, "error_over_sigma": error / sigma,
+                     "nees": float(np.average(g["nees"], weights=n)),
+                     "samples": int(n.sum()), "peak_samples": int(n_peak.sum())})
+    return pd.DataFrame(rows)
+
+
 def modelled_run(path: str | Path, config: PipelineConfig = PipelineConfig()) -> tuple[RunLog, RunLog, Facility]:
     """A run and the twin's prediction of it: (measured, modelled, facility)."""
     runlog = ingest(path)
@@ -637,21 +684,14 @@ def evaluate_run(path: str | Path, config: PipelineConfig = PipelineConfig(), *,
             peak = load >= np.quantile(load, 1.0 - PEAK_SHARE)
             row["coverage_2sigma"] = coverage(y, var, x)
             row["peak_coverage_2sigma"] = coverage(y[peak], var[peak], x[peak])
-            row["error_over_sigma"] = float(np.sqrt(np.mean((y - x) ** 2) / np.mean(var)))
+            row["error_rms_N"] = float(np.sqrt(np.mean((y - x) ** 2)))
+            row["sigma_rms_N"] = float(np.sqrt(np.mean(var)))
+            row["error_over_sigma"] = row["error_rms_N"] / row["sigma_rms_N"]
             row["nees"] = nees_mean(y, var, x)
+            row["samples"], row["peak_samples"] = int(len(t)), int(peak.sum())
             rows.append(row)
     table = pd.DataFrame(rows)
-    # pooled over the wheels without hub transducers: one run holds one draw of the twin
-    # update's error per trolley, so a single wheel's coverage says less than the pool's
-    pooled = {}
-    for axis in ("fz_N", "fy_N", "fx_N") if rows else ():
-        g = table[~table["hub"] & (table["axis"] == axis)]
-        if len(g):
-            pooled[axis] = {"coverage_2sigma": float(g["coverage_2sigma"].mean()),
-                            "peak_coverage_2sigma": float(g["peak_coverage_2sigma"].mean()),
-                            "error_over_sigma": float(np.sqrt(np.mean(g["error_over_sigma"] ** 2))),
-                            "nees": float(g["nees"].mean()), "wheels": int(len(g))}
-    summary = {"consistency": result.consistency.to_dict(), "pooled_without_hubs": pooled,
+    summary = {"consistency": result.consistency.to_dict(), "pooled_without_hubs": pooled_without_hubs(table),
                "twin_update": update.to_dict() if update is not None else None}
     if figures_dir is not None:
         from aptlab.fusion.figures import write_error_bands

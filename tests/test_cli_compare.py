@@ -90,3 +90,38 @@ def test_evaluate_reports_fusion_against_truth(run, tmp_path):
         assert r["nees"] > 0.0 and 0.0 <= r["peak_coverage_2sigma"] <= 1.0
     bad = aptlab("evaluate", run, "--hide-hubs", "two")
     assert bad.returncode == 2 and "--hide-hubs" in bad.stderr
+
+
+def test_evaluate_takes_several_runs_together(tmp_path):
+    """Two runs (3 s, seeds 2 and 5) and a file that is not there: each run evaluated
+    as alone, in its own folder; each wheel over the two runs is their samples pooled;
+    the missing one is named on stderr, and the exit code says a run was left out."""
+    for seed in (2, 5):
+        (tmp_path / f"s{seed}.toml").write_text(SCENARIO.replace("duration_s = 8.0", "duration_s = 3.0")
+                                                .replace("seed = 2", f"seed = {seed}"))
+        res = aptlab("simulate", "--scenario", tmp_path / f"s{seed}.toml", "-o", tmp_path / f"s{seed}.mcap")
+        assert res.returncode == 0, res.stderr
+    out = tmp_path / "out"
+    res = aptlab("evaluate", tmp_path / "s2.mcap", tmp_path / "s5.mcap", tmp_path / "gone.mcap",
+                 "--hide-hubs", "2", "--json", "--out", out)
+    assert res.returncode == 2 and "gone.mcap" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    doc = json.loads(res.stdout)
+    assert [r["run"] for r in doc["runs"]] == [str(tmp_path / "s2.mcap"), str(tmp_path / "s5.mcap")]
+    assert json.loads((out / "evaluation.json").read_text()) == doc
+    for name in ("s2", "s5"):
+        assert len((out / name / "evaluation.csv").read_text().splitlines()) == 1 + 24
+        assert (out / name / "fz_N_error.png").exists()
+    assert len((out / "evaluation_over_runs.csv").read_text().splitlines()) == 1 + 24
+    runs = [{(w["trolley"], w["side"], w["axis"]): w for w in r["wheels"]} for r in doc["runs"]]
+    for w in doc["over_runs"]["wheels"]:
+        key = (w["trolley"], w["side"], w["axis"])
+        n = [r[key]["samples"] for r in runs]
+        assert w["runs"] == 2 and w["samples"] == sum(n)
+        assert w["coverage_2sigma"] == pytest.approx(np.average([r[key]["coverage_2sigma"] for r in runs], weights=n))
+        assert w["error_rms_N"] == pytest.approx(np.sqrt(np.average([r[key]["error_rms_N"] ** 2 for r in runs],
+                                                                    weights=n)))
+    pooled = doc["over_runs"]["pooled_without_hubs"]["fz_N"]
+    assert pooled["wheels"] == 2                      # trolley 2's hubs hidden
+    text = aptlab("evaluate", tmp_path / "s2.mcap", tmp_path / "s5.mcap", "--hide-hubs", "2")
+    assert text.returncode == 0, text.stderr
+    assert "each wheel over the 2 runs" in text.stdout and text.stdout.count("NIS ") == 2
