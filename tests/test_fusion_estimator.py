@@ -162,6 +162,20 @@ def test_a_side_force_without_a_hub_states_its_twins_factor_uncertainty(runs, fu
         assert np.sqrt(np.mean(z**2)) <= 1.5, (side, np.sqrt(np.mean(z**2)))
 
 
+def test_the_hub_trolleys_side_force_states_what_its_hubs_do_not_resolve(runs, fused):
+    """Trolley 1's hubs measure fy with 150 N of white noise, which does not resolve the
+    10-20 N its updated twin's factors leave: the identification had its fy parts at the
+    1 N floor, and on class C (seed 3) its fy was 6-7 N off with a sigma of 1.7 N (error
+    over sigma 4 in RMS; seed 6: 17-18 N against 2 N). With the factors' part as the floor
+    of its fast part (``HUB_UNRESOLVED_AXES``) the error over sigma is at most 1.5 in RMS."""
+    _, measured, _ = runs
+    for side in SIDES:
+        truth = measured.topic(truth_contact_topic(1, side)).fields["fy_N"][SKIP]
+        est = fused.estimate.topic(estimate_topic(1, side))
+        z = (est.fields["fy_N"][SKIP] - truth) / est.fields["fy_N_sigma"][SKIP]
+        assert np.sqrt(np.mean(z**2)) <= 1.5, (side, np.sqrt(np.mean(z**2)))
+
+
 @pytest.mark.parametrize("trolley", [2, 3, 4])
 def test_fz_sigma_covers_the_peak_loads(runs, fused, trolley):
     """Without a hub a wheel's fz answers to its strokes through the updated spring and

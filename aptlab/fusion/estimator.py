@@ -682,6 +682,17 @@ one standard deviation of the fitted tyre stiffness (10 %) moves it by 31-33 N, 
 tie rod sees a pair's sum times 0.36 beside its 50-67 N of relation error."""
 
 
+HUB_UNRESOLVED_AXES = ("fy_N",)
+"""Axes whose discrepancy on a wheel with a hub the hub's noise does not resolve either:
+the twin's factors' part of it floors the fast part's stationary variance after the
+identification (:func:`fuse`). On class C the identification put the hub trolley's fy
+parts at the 1 N floor, and its fy was 6-7 N off with a sigma of 1.7 N on seed 3 and
+17-18 N off with 2 N on seed 6 (coverage 0.15-0.36): the hubs' 150 N of white noise do not
+resolve 10-20 N, and the error stays what it was with the floor (6-18 N), while the
+sigma becomes 12-17 N (coverage 0.94-1.00, held-out NIS unchanged to 0.002). fx is left
+alone: there the hubs and the shaft resolve it (coverage 0.93-0.96)."""
+
+
 PAIRED_AXES = ("fy_N",)
 """Axes whose parts share one identified weight per trolley and part (:func:`_identify_noise`):
 a tie rod measures its pair's sum of fy, and the two wheels' twins err alike (class C,
@@ -819,7 +830,9 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
     ``twin_force_variance`` ("i/side/axis" [N^2]) is the variance the twin's contact
     forces owe to the uncertainty of its updated factors
     (:meth:`~aptlab.twin.updating.TrolleyFit.force_variance_N2`); it is added to the
-    estimate's of the axes of :data:`TWIN_ONLY_AXES` on a wheel without a hub.
+    estimate's of the axes of :data:`TWIN_ONLY_AXES` on a wheel without a hub, and on a
+    wheel with one it floors the identified fast part of the axes of
+    :data:`HUB_UNRESOLVED_AXES`.
     """
     n = facility.geometry.n_trolleys
     cal = calibrate(modelled, facility, frozenset(f"{i}/{s}" for i in range(1, n + 1) for s in SIDES
@@ -1157,6 +1170,11 @@ def fuse(measured: RunLog, modelled: RunLog, facility: Facility, *,
         Q_id, R_id = _identify_noise(model, res.innovation[settle:n_id], states, np.array(rlow),
                                      noise_variance_rel_se(len(t)), dt,
                                      input_parts, unseen)
+        for i, s in hubbed:                          # what the hub's noise does not resolve
+            for a in HUB_UNRESOLVED_AXES:
+                k = index[f"{i}/{s}/{a}/fast"]
+                floor = (twin_force_variance or {}).get(f"{i}/{s}/{a}", 0.0) * (1 - F[k, k] ** 2)
+                Q_id[k, k] = max(Q_id[k, k], floor)
         found = LinearModel(F, H, Q_id, R_id)
         if _identified_model_ok(found, model):
             model, Q, R, identified = found, Q_id, R_id, True
