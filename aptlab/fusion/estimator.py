@@ -688,9 +688,9 @@ the twin's factors' part of it floors the fast part's stationary variance after 
 identification (:func:`fuse`). On class C the identification put the hub trolley's fy
 parts at the 1 N floor, and its fy was 6-7 N off with a sigma of 1.7 N on seed 3 and
 17-18 N off with 2 N on seed 6 (coverage 0.15-0.36): the hubs' 150 N of white noise do not
-resolve 10-20 N, and the error stays what it was with the floor (6-18 N), while the
-sigma becomes 12-17 N (coverage 0.94-1.00, held-out NIS unchanged to 0.002). fx is left
-alone: there the hubs and the shaft resolve it (coverage 0.93-0.96)."""
+resolve 10-20 N. With the floor the error stays what it was (seeds 3, 6-11: 5-18 N), the
+sigma becomes 5-19 N (coverage 0.94-1.00) and the held-out NIS moves by 0.003 at most. fx
+is left alone: there the hubs and the shaft resolve it (coverage 0.93-0.96)."""
 
 
 PAIRED_AXES = ("fy_N",)
