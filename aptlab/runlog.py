@@ -584,6 +584,10 @@ class RunLog:
         The data-quality report (its checks: :mod:`aptlab.logs.quality`).
     source : str
         Where the run log came from (a path, ``"<memory>"``, ``"twin"`` ...).
+    mapped_topics : dict of str to list of str
+        Foreign channels read through a channel map, with the topics each one fed.
+    channel_map : dict of str to str
+        The channel map the log was read with (its path, name and sha256), empty without one.
     """
 
     topics: dict[str, Topic] = field(default_factory=dict)
@@ -595,6 +599,8 @@ class RunLog:
     salvage: SalvageReport | None = None
     quality: QualityReport | None = None
     source: str = "<memory>"
+    mapped_topics: dict[str, list[str]] = field(default_factory=dict)
+    channel_map: dict[str, str] = field(default_factory=dict)
 
     def topic(self, name: str) -> Topic:
         """The topic ``name``; InputError naming the available topics if absent."""

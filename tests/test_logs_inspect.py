@@ -79,7 +79,7 @@ def test_hostile_run_id_from_a_file_is_never_a_path(tmp_path, capsys):
         run_path(tmp_path / "store", log.run_id, ".parquet")
     safe = safe_run_id(log.run_id, sanitise=True)
     assert is_safe_name(safe) and (tmp_path / safe).resolve().parent == tmp_path.resolve()
-    assert main(["inspect", str(path)]) == EXIT_CLEAN
+    assert main(["inspect", str(path)]) == EXIT_UNREADABLE      # metadata, but no sample
     assert "not a safe file name" in capsys.readouterr().out
 
 

@@ -5,7 +5,8 @@ Exit codes:
 - 0: the file is clean (every record read and verified, nothing lost);
 - 3: read with losses (damaged, truncated or with malformed messages: what could be
   recovered was, and the report says exactly what was lost);
-- 4: unreadable (empty, not an MCAP file, or an unsupported log-format version);
+- 4: unreadable (empty, not an MCAP file, an unsupported log-format version, or no
+  sample of the log format in it: foreign topics that no channel map names);
 - 2: bad usage, or the file cannot be opened (the CLI frame's code).
 """
 
@@ -30,6 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "inspect", help="topics, metadata, salvage and data-quality report of an MCAP log",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("path", type=Path, metavar="RUN.mcap", help="the log to inspect")
+    parser.add_argument("--map", type=Path, metavar="MAP.toml",
+                        help="channel map that reads the file's foreign channels (docs/log-format.md, section 13)")
     parser.add_argument("--json", action="store_true",
                         help="print the whole report as JSON (times as integer ns)")
     parser.add_argument("--all-findings", action="store_true",
@@ -62,6 +65,8 @@ def inspect_report(log) -> dict:
         "facility_id": log.facility.facility_id if log.facility is not None else None,
         "topics": topics,
         "skipped_topics": log.skipped_topics,
+        "mapped_topics": log.mapped_topics,
+        "channel_map": log.channel_map,
         "salvage": log.salvage.to_dict() if log.salvage is not None else None,
         "quality": q.to_dict() if q is not None else None,
     }
@@ -90,6 +95,11 @@ def _format(log, report: dict, all_findings: bool) -> str:
                      f"{t['gaps']:5d}")
     if not report["topics"]:
         lines.append("(no topics of the aptlab log format)")
+    if report["channel_map"]:
+        lines.append(f"channel map {report['channel_map']['channel_map']} "
+                     f"({report['channel_map']['channel_map_name'] or 'unnamed'}):")
+    for name, targets in report["mapped_topics"].items():
+        lines.append(f"mapped {name} -> {', '.join(targets)}")
     for name, why in report["skipped_topics"].items():
         lines.append(f"skipped {name}: {why}")
     lines.append("")
@@ -121,11 +131,13 @@ def _format(log, report: dict, all_findings: bool) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from aptlab.logs import read_run
+    from aptlab.logs.channelmap import load_channel_map
 
     if not args.path.is_file():
         raise FileNotFoundError(2, "no such file", str(args.path))
+    channel_map = load_channel_map(args.map) if args.map is not None else None
     try:
-        log = read_run(args.path)
+        log = read_run(args.path, channel_map=channel_map)
     except LogFormatError as exc:
         print(f"aptlab inspect: unreadable: {exc}", file=sys.stderr)
         if args.json:
@@ -134,6 +146,12 @@ def run(args: argparse.Namespace) -> int:
             sys.stdout.write("\n")
         return EXIT_UNREADABLE
     code = EXIT_CLEAN if log.salvage.clean else EXIT_LOSSES
+    if not any(len(t) for t in log.topics.values()):
+        code = EXIT_UNREADABLE
+        print(f"aptlab inspect: {args.path}: no sample of the log format"
+              + ("" if not log.skipped_topics else f" ({len(log.skipped_topics)} topics skipped: "
+                 f"{next(iter(log.skipped_topics.values()))}"
+                 + ("; read foreign topics with --map" if channel_map is None else "") + ")"), file=sys.stderr)
     report = inspect_report(log)
     if args.json:
         report["exit_code"] = code

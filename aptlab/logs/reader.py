@@ -12,7 +12,8 @@ from aptlab.runlog import (FACILITY_ATTACHMENT, KIND_FIELDS, LOG_FORMAT_VERSION,
                            LostRange, RunLog, SalvageReport, Topic, is_safe_name, safe_run_id,
                            topic_kind)
 
-from . import codec
+from . import codec, foreign
+from .channelmap import ChannelMap
 from .mcapfile import Channel, ChunkInfo, McapScanner, ScanResult
 
 PENDING_BYTES = 16 << 20
@@ -30,7 +31,9 @@ class _TopicAcc:
     names: list[str] = field(default_factory=list)
     dropped: int = 0
     out_of_order: int = 0
-    last_t: int | None = None
+    last_t: dict[str, int] = field(default_factory=dict)    # per channel feeding it
+    sources: list[str] = field(default_factory=list)
+    """The channel each piece of ``t`` came from (a map may join several into one topic)."""
     dropped_times: list[int] = field(default_factory=list)
     spans: list[tuple[int, int, int]] = field(default_factory=list)
     """(group sequence number, first, last sample time [ns]) of each decoded group."""
@@ -40,8 +43,11 @@ class _Decoders:
     """Per-channel decoding state for one read."""
 
     def __init__(self, source: str, topics: set[str] | None, start_ns: int | None,
-                 end_ns: int | None) -> None:
+                 end_ns: int | None, channel_map: ChannelMap | None = None) -> None:
         self.source = source
+        self.map = channel_map
+        self.fed: dict[tuple[str, str], str] = {}    # (topic, field) -> the foreign channel a map feeds it from
+        self.mapped: dict[str, list[str]] = {}   # foreign channel -> the log-format topics it feeds
         self.want = topics
         self.start_ns = start_ns
         self.end_ns = end_ns
@@ -67,8 +73,11 @@ class _Decoders:
                 f"{(schema.name if schema else '') or 'none'!r}")
         dec = None
         reason = None
-        if kind is None:
-            reason = f"foreign topic ({desc})"
+        bindings = self.map.bind(ch.topic) if self.map is not None else []
+        if bindings:
+            dec, reason = self._mapped(ch, schema, bindings)
+        elif kind is None:
+            reason = f"foreign topic ({desc})" if self.map is None else f"not in the channel map ({desc})"
         elif self.want is not None and ch.topic not in self.want:
             reason = "not requested"
         elif ch.schema_id and schema is None:
@@ -99,6 +108,35 @@ class _Decoders:
         self.decoders[ch.id] = dec
         return dec
 
+    def targets(self, topic: str) -> list[str]:
+        """The log-format topics a channel feeds: itself if it is one, else what the map binds it to."""
+        bindings = self.map.bind(topic) if self.map is not None else []
+        if bindings:
+            return [b.topic for b in bindings]
+        return [topic] if topic_kind(topic) is not None else []
+
+    def _mapped(self, ch: Channel, schema, bindings) -> tuple[tuple | None, str | None]:
+        """The decoder of a channel the map names, or why it is not read."""
+        keep, reasons = [], []
+        for b in bindings:
+            taken = [(c.field, self.fed[b.topic, c.field]) for c in b.conversions
+                     if self.fed.get((b.topic, c.field), ch.topic) != ch.topic]
+            if self.want is not None and b.topic not in self.want:
+                reasons.append(f"{b.topic} not requested")
+            elif taken:
+                reasons.append(f"{b.key} maps it onto {b.topic} {taken[0][0]}, which {taken[0][1]} feeds already")
+            else:
+                keep.append(b)
+        if not keep:
+            return None, "; ".join(reasons)
+        decode = foreign.message_decoder(ch, schema)
+        if isinstance(decode, str):
+            return None, decode
+        for b in keep:
+            self.fed.update({(b.topic, c.field): ch.topic for c in b.conversions})
+        self.mapped[ch.topic] = [b.topic for b in keep]
+        return ("map", [decode, keep, None], None), None
+
     def on_group(self, ch: Channel, log_times: np.ndarray, payloads: list, verified: bool) -> None:
         """Queue a group; groups are decoded in batches per channel (fewer, larger
         vectorized decodes) once :data:`PENDING_BYTES` are queued, at damage and at the end."""
@@ -122,6 +160,8 @@ class _Decoders:
     def _decode(self, ch: Channel, log_times: np.ndarray, payloads: list) -> None:
         try:
             self._on_group(ch, log_times, payloads)
+        except ConfigError:       # the channel map does not fit the file: the user's to fix
+            raise
         except Exception as exc:  # a decoder bug must not stop the salvage of the rest
             self.events.append(f"{ch.topic}: {len(payloads)} messages not decoded "
                                f"({type(exc).__name__}: {exc})")
@@ -135,20 +175,14 @@ class _Decoders:
         if how == "skip":
             self.skipped_counts[ch.topic] = self.skipped_counts.get(ch.topic, 0) + len(payloads)
             return
+        if how == "map":
+            self._on_mapped(ch, log_times, payloads, layout)
+            return
         known = KIND_FIELDS[kind]
         if how == "pb":
             t, fields, bad = codec.decode_pb_group(payloads, log_times, layout)
         else:
             t, fields, bad = codec.decode_json_group(payloads, log_times, known)
-        acc = self.acc.get(ch.topic)
-        if acc is None:
-            acc = self.acc[ch.topic] = _TopicAcc(kind)
-        if bad:
-            acc.dropped += len(bad)
-            bt = log_times[bad]
-            acc.dropped_times.extend(int(x) for x in bt)
-            self.events.append(f"{ch.topic}: {len(bad)} malformed messages dropped "
-                               f"(log times {int(bt.min())}..{int(bt.max())} ns)")
         keep = {k: v for k, v in fields.items() if k in known}
         extra = set(fields) - set(keep)
         if how == "json" and ch.topic not in self.json_checked:
@@ -157,6 +191,38 @@ class _Decoders:
         if extra:
             self.skipped.setdefault(f"{ch.topic}:{','.join(sorted(extra))}",
                                     "fields not in the log format ignored")
+        self._accumulate(ch.topic, kind, t, keep, log_times[bad] if bad else None, ch.topic)
+
+    def _on_mapped(self, ch: Channel, log_times: np.ndarray, payloads: list, state: list) -> None:
+        """Decode a mapped channel's messages and feed each topic it is bound to."""
+        decode, bindings, extractors = state
+        msgs, bad = foreign.decode_all(decode, payloads)
+        undecoded = log_times[bad]
+        if bad:
+            log_times = np.delete(log_times, bad)
+        if not msgs:
+            for b in bindings:
+                self._accumulate(b.topic, b.kind, log_times[:0], {}, undecoded, ch.topic)
+            return
+        if extractors is None:
+            extractors = state[2] = [foreign.Extractor(b, msgs[0], ch.topic, self.map.source) for b in bindings]
+        for ex in extractors:
+            t, fields, missing = ex.columns(msgs, log_times)
+            lost = np.concatenate([undecoded, log_times[missing]]) if missing else undecoded
+            self._accumulate(ex.binding.topic, ex.binding.kind, t, fields, lost, ch.topic)
+
+    def _accumulate(self, topic: str, kind: str, t: np.ndarray, keep: dict[str, np.ndarray],
+                    dropped_times: np.ndarray | None, source: str) -> None:
+        """One decoded group's samples from the channel ``source`` into their topic
+        (``dropped_times``: log times of the messages that were malformed)."""
+        acc = self.acc.get(topic)
+        if acc is None:
+            acc = self.acc[topic] = _TopicAcc(kind)
+        if dropped_times is not None and len(dropped_times):
+            acc.dropped += len(dropped_times)
+            acc.dropped_times.extend(int(x) for x in dropped_times)
+            self.events.append(f"{topic}: {len(dropped_times)} malformed messages dropped "
+                               f"(log times {int(dropped_times.min())}..{int(dropped_times.max())} ns)")
         if t.size == 0:
             return
         disorder = int(np.count_nonzero(t[1:] < t[:-1])) if t.size > 1 else 0
@@ -165,9 +231,9 @@ class _Decoders:
             acc.spans.append((self.res.groups, int(t.min()), int(t.max())))
         else:
             acc.spans.append((self.res.groups, int(t[0]), int(t[-1])))
-        if acc.last_t is not None and t[0] < acc.last_t:
+        if source in acc.last_t and t[0] < acc.last_t[source]:
             acc.out_of_order += 1
-        acc.last_t = int(t[-1])
+        acc.last_t[source] = int(t[-1])
         if self.start_ns is not None or self.end_ns is not None:
             mask = np.ones(t.size, bool)
             if self.start_ns is not None:
@@ -184,6 +250,7 @@ class _Decoders:
         # keeping them does not keep decompressed chunks alive
         acc.t.append(t)
         acc.cols.append((t.size, keep))
+        acc.sources.append(source)
 
 
 def _chunk_filter(dec: _Decoders):
@@ -191,8 +258,8 @@ def _chunk_filter(dec: _Decoders):
     state: dict[str, object] = {}
 
     def on_summary(res: ScanResult, chunks: list[ChunkInfo]) -> None:
-        wanted = {cid for cid, ch in res.channels.items() if topic_kind(ch.topic) is not None
-                  and (dec.want is None or ch.topic in dec.want)}
+        wanted = {cid for cid, ch in res.channels.items()
+                  if any(dec.want is None or t in dec.want for t in dec.targets(ch.topic))}
         extra: set[int] = set()
         if dec.start_ns is not None:
             # per channel, the last chunk ending before the window: its last block may
@@ -224,7 +291,7 @@ def _chunk_filter(dec: _Decoders):
 
 def read_run(path: str | os.PathLike, topics: list[str] | None = None,
              start_ns: int | None = None, end_ns: int | None = None, *,
-             quality: bool = True) -> RunLog:
+             quality: bool = True, channel_map: ChannelMap | None = None) -> RunLog:
     """Read an MCAP log into a RunLog, recovering whatever a damaged file still holds.
 
     Parameters
@@ -239,6 +306,10 @@ def read_run(path: str | os.PathLike, topics: list[str] | None = None,
         outside the window are not decompressed.
     quality : bool
         Compute the data-quality report (:mod:`aptlab.logs.quality`).
+    channel_map : ChannelMap, optional
+        Read the foreign channels it names into the log-format topics it maps them onto
+        (:mod:`aptlab.logs.channelmap`); ConfigError, naming the map's key, where a
+        field path it gives is not in the channel's messages.
 
     Returns
     -------
@@ -255,7 +326,7 @@ def read_run(path: str | os.PathLike, topics: list[str] | None = None,
     source = os.fspath(path)
     if start_ns is not None and end_ns is not None and end_ns <= start_ns:
         raise LogFormatError(f"{source}: empty time window {start_ns}..{end_ns} ns")
-    dec = _Decoders(source, set(topics) if topics is not None else None, start_ns, end_ns)
+    dec = _Decoders(source, set(topics) if topics is not None else None, start_ns, end_ns, channel_map)
     on_summary, want = _chunk_filter(dec)
     scanner = McapScanner(source, dec.on_group, want_chunk=want, on_summary=on_summary,
                           on_damage=dec.flush)
@@ -348,12 +419,18 @@ def _assemble(source: str, res: ScanResult, dec: _Decoders) -> RunLog:
     # channels that carried no message still give (empty) topics, and list foreign ones
     for ch in res.channels.values():
         how, layout, kind = dec._decoder(ch)
-        if how != "skip" and ch.topic not in dec.acc:
+        if how == "map":
+            for b in layout[1]:
+                dec.acc.setdefault(b.topic, _TopicAcc(b.kind, names=[c.field for c in b.conversions]))
+        elif how != "skip" and ch.topic not in dec.acc:
             names = ([f.name for f in layout.value_fields] if how == "pb" else KIND_FIELDS[kind])
             dec.acc[ch.topic] = _TopicAcc(kind, names=[n for n in names if n in KIND_FIELDS[kind]])
     # topics
     assembled = 0
     for name, acc in dec.acc.items():
+        if len(set(acc.sources)) > 1:
+            log.topics[name] = _joined(name, acc)
+            continue
         t = np.concatenate(acc.t) if acc.t else np.zeros(0, np.int64)
         acc.t.clear()
         fields = {}
@@ -390,7 +467,37 @@ def _assemble(source: str, res: ScanResult, dec: _Decoders) -> RunLog:
         n = max(dec.skipped_counts.get(topic, 0), stats_counts.get(topic, 0)) or None
         log.skipped_topics[topic] = reason if n is None else f"{reason}; {n} messages"
     log.salvage = _salvage(res, dec, log, events)
+    log.mapped_topics = dict(dec.mapped)
+    if dec.map is not None:
+        log.channel_map = dec.map.describe()
     return log
+
+
+def _joined(name: str, acc: _TopicAcc) -> Topic:
+    """A topic whose fields come from several channels (a channel map's join): its
+    samples at every time any of them stamped, each field NaN where its channel has none."""
+    pieces: dict[str, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = {}
+    for t, (_n, cols), src in zip(acc.t, acc.cols, acc.sources):
+        pieces.setdefault(src, []).append((t, cols))
+    per_source = []
+    for parts in pieces.values():
+        t = np.concatenate([p[0] for p in parts])
+        order = np.argsort(t, kind="stable")
+        names = {k for _t, cols in parts for k in cols}
+        cols = {k: np.concatenate([c.get(k, np.full(len(tt), np.nan)).reshape(-1) for tt, c in parts])[order]
+                for k in names}
+        per_source.append((t[order], cols))
+    times = np.unique(np.concatenate([t for t, _c in per_source]))
+    fields = {}
+    for t, cols in per_source:
+        at = np.searchsorted(times, t)
+        for k, v in cols.items():
+            out = fields.setdefault(k, np.full(times.size, np.nan))
+            out[at] = v
+    order = [k for k in KIND_FIELDS[acc.kind] if k in fields]
+    acc.t.clear()
+    acc.cols.clear()
+    return Topic(name, times, {k: fields[k] for k in order})
 
 
 def _salvage(res: ScanResult, dec: _Decoders, log: RunLog, events: list[str]) -> SalvageReport:
@@ -400,26 +507,26 @@ def _salvage(res: ScanResult, dec: _Decoders, log: RunLog, events: list[str]) ->
                         messages_ok=res.messages, unverified_messages=res.unverified_messages,
                         events=events, truncated=res.truncated,
                         library=res.library, profile=res.profile)
-    topic_of = {cid: ch.topic for cid, ch in res.channels.items() if topic_kind(ch.topic)}
-    all_topics = sorted(set(topic_of.values()))
+    topics_of = {cid: dec.targets(ch.topic) for cid, ch in res.channels.items()}
+    all_topics = sorted({t for names in topics_of.values() for t in names})
     if dec.want is not None:
         all_topics = [n for n in all_topics if n in dec.want]
     for d in res.damage:
         if d.channels is not None and not d.channels and not d.channel_times:
             continue  # damage outside the messages (an attachment, an index): an event only
         if d.whole:
-            for name in sorted({topic_of[c] for c in d.channels or () if c in topic_of}):
+            for name in sorted({t for c in d.channels or () for t in topics_of.get(c, ())}):
                 if dec.want is None or name in dec.want:
                     rep.lost.append(LostRange(name, None, None, d.reason, d.byte_start, d.byte_end))
             continue
         if d.channel_times:
-            per = {topic_of[c]: tr for c, tr in d.channel_times.items() if c in topic_of}
+            per = {t: tr for c, tr in d.channel_times.items() for t in topics_of.get(c, ())}
         elif d.channels is None and not res.summary_used and not any(
                 seq <= d.group_seq for a in dec.acc.values() for seq, _f, _l in a.spans):
             per = {}  # nothing read before it and no summary: its channels may be unknown yet
         else:
             names = (all_topics if d.channels is None
-                     else sorted({topic_of[c] for c in d.channels if c in topic_of}))
+                     else sorted({t for c in d.channels for t in topics_of.get(c, ())}))
             per = {n: (d.start_ns, None) for n in names}
         if not per and d.channels is None:  # nothing known about what was there
             rep.lost.append(LostRange(None, d.start_ns, None, d.reason, d.byte_start, d.byte_end))
