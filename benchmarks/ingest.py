@@ -6,7 +6,10 @@ Writes two files with aptlab's writer into a temporary folder:
   chunks): the shaft, four trolleys with hub transducers on both wheels, tie rods,
   suspension strokes, at 1 kHz; the same data again in 1 MiB chunks (the mcap library's
   default), for information: smaller chunks cost aptlab more per byte;
-- a per-sample JSON file (one message per sample, as a generic DAQ bridge writes).
+- a per-sample JSON file (one message per sample, as a generic DAQ bridge writes);
+- a ROS 2 file (CDR ``WrenchStamped``, ``AccelStamped``, ``JointState``,
+  ``Float64MultiArray`` under a DAQ's own topic names, written with ``mcap-ros2-support``
+  by ``tests/foreign_logs.py``), read through its channel map.
 
 Then, each in a fresh process (so peak memory is the reader's own), times
 ``aptlab.logs.read_run`` (full decode into int64/float64 arrays, CRCs checked) and the
@@ -16,10 +19,15 @@ check), best of ``--repeat`` interleaved rounds. Prints samples/s, the ratio of 
 time to the faster raw iteration, and peak RSS above the interpreter's baseline next to
 the decoded size.
 
-Targets: block layout >= 5 M samples/s and <= 1.5x the raw iteration time;
-per-sample JSON <= 3x the raw iteration time; memory <= about 2x the decoded size.
+For the ROS 2 file the baseline is the library's own decode loop
+(``make_reader(decoder_factories=[mcap_ros2 DecoderFactory]).iter_decoded_messages()``),
+which decodes every message as aptlab's reader does before it maps the fields.
 
-Usage: ``python benchmarks/ingest.py [--seconds 120] [--json-seconds 20] [--repeat 3]``
+Targets: block layout >= 5 M samples/s and <= 1.5x the raw iteration time;
+per-sample JSON <= 3x the raw iteration time; memory <= about 2x the decoded size;
+ROS 2 through a channel map at >= 0.5x the speed of the library's decode loop.
+
+Usage: ``python benchmarks/ingest.py [--seconds 120] [--json-seconds 20] [--ros2-seconds 10] [--repeat 3]``
 """
 
 from __future__ import annotations
@@ -73,6 +81,20 @@ def child(mode: str, path: str) -> None:
     elif mode == "aptlab+quality":
         log = read_run(path, quality=True)
         samples = log.n_samples()
+    elif mode == "aptlab+map":
+        from aptlab.logs.channelmap import load_channel_map
+
+        log = read_run(path, quality=False, channel_map=load_channel_map(Path(path).with_suffix(".toml")))
+        samples = log.n_samples()
+        assert log.salvage.clean and not log.skipped_topics
+    elif mode == "library_decoded":
+        from mcap_ros2.decoder import DecoderFactory
+
+        with open(path, "rb") as f:
+            for _s, _c, msg, decoded in mcap.reader.make_reader(
+                    f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+                messages += 1
+                samples += decoded is not None
     elif mode == "raw_stream":
         with open(path, "rb") as f:
             for rec in mcap.stream_reader.StreamReader(f).records:
@@ -119,6 +141,17 @@ def make_json_run(seconds: float):
     return RunLog(topics={k: full.topics[k] for k in keep}, metadata=full.metadata)
 
 
+def write_ros2_run(seconds: float, path: Path) -> int:
+    """The block run's DAQ topics as a ROS 2 file and its channel map beside it (``.toml``);
+    returns the number of samples."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from foreign_logs import write_ros2
+
+    run = make_block_run(seconds, seed=3)
+    path.with_suffix(".toml").write_text(write_ros2(run, path))
+    return run.n_samples()
+
+
 def measure(mode: str, path: Path) -> dict:
     out = subprocess.run([sys.executable, __file__, "--child", mode, str(path)],
                          capture_output=True, text=True, check=True)
@@ -129,6 +162,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=120.0, help="length of the block run [s]")
     ap.add_argument("--json-seconds", type=float, default=20.0, help="length of the JSON run [s]")
+    ap.add_argument("--ros2-seconds", type=float, default=10.0, help="length of the ROS 2 run [s]")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--skip-1mib", action="store_true", help="do not write the 1 MiB-chunk file")
     ap.add_argument("--child", nargs=2, metavar=("MODE", "PATH"), help=argparse.SUPPRESS)
@@ -194,10 +228,33 @@ def main() -> int:
                 if ratio > 3:
                     failures.append(label)
             print()
+        failures += ros2_case(Path(tmp), args.ros2_seconds, args.repeat)
         print("machine: " + " ".join(os.uname()[2:3]) + f", {os.cpu_count()} CPUs, load "
               + " ".join(f"{x:.1f}" for x in os.getloadavg()))
         print("targets met" if not failures else f"targets missed: {', '.join(failures)}")
     return 0
+
+
+def ros2_case(tmp: Path, seconds: float, repeat: int) -> list[str]:
+    """The ROS 2 file read through its map against the library's decode loop."""
+    path = tmp / "ros2_cdr.mcap"
+    t0 = time.perf_counter()
+    n = write_ros2_run(seconds, path)
+    print(f"ros2 cdr per-sample: {n:,} samples, {os.path.getsize(path) / 1e6:.1f} MB, "
+          f"written in {time.perf_counter() - t0:.2f} s")
+    best: dict[str, dict] = {}
+    for _ in range(repeat):
+        for mode in ("aptlab+map", "library_decoded"):
+            r = measure(mode, path)
+            if mode not in best or r["time_s"] < best[mode]["time_s"]:
+                best[mode] = r
+    ours, lib = best["aptlab+map"]["time_s"], best["library_decoded"]["time_s"]
+    for mode, r in best.items():
+        print(f"{'ros2 cdr':22s} {mode:18s} {r['time_s']:9.3f} {n / r['time_s'] / 1e6:12.2f}")
+    print(f"  -> ROS 2 through the map: {lib / ours:.2f}x the speed of the library's decode loop "
+          f"(target >= 0.5)")
+    print()
+    return [] if lib / ours >= 0.5 else ["ros2 cdr"]
 
 
 if __name__ == "__main__":

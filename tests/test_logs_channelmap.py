@@ -137,3 +137,37 @@ def test_a_map_that_feeds_one_field_from_two_channels_reads_the_first_and_names_
     log = read_run(path, channel_map=channel_map_from_toml(text.encode(), "m.toml"))
     reasons = " ".join(log.skipped_topics.values())
     assert "feeds already" in reasons
+
+
+def test_the_example_map_in_pipelines_reads_the_ros2_log(native, ros2):
+    example = Path(__file__).resolve().parents[1] / "pipelines" / "ros2-channel-map.toml"
+    _assert_same_daq_topics(native, read_run(ros2[0], channel_map=load_channel_map(example)))
+
+
+def test_ros1_wrench_stamped_with_its_genpy_time_stamp(native, tmp_path):
+    from mcap_ros1._vendor.genpy.dynamic import generate_dynamic
+    from mcap_ros1.writer import Writer
+
+    text = ("Header header\ngeometry_msgs/Wrench wrench\n" + "=" * 80 + "\nMSG: std_msgs/Header\n"
+            "uint32 seq\ntime stamp\nstring frame_id\n" + "=" * 80 + "\nMSG: geometry_msgs/Wrench\n"
+            "geometry_msgs/Vector3 force\ngeometry_msgs/Vector3 torque\n" + "=" * 80
+            + "\nMSG: geometry_msgs/Vector3\nfloat64 x\nfloat64 y\nfloat64 z\n")
+    classes = generate_dynamic("geometry_msgs/WrenchStamped", text)
+    WrenchStamped, Vector3 = classes["geometry_msgs/WrenchStamped"], classes["geometry_msgs/Vector3"]
+    hub = native.topic("/trolley/3/hub/right")
+    path = tmp_path / "ros1.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        for k, t in enumerate(hub.t_ns[:200].tolist()):
+            m = WrenchStamped()
+            m.header.stamp.secs, m.header.stamp.nsecs = divmod(t, 1_000_000_000)
+            m.wrench.force = Vector3(*(float(hub.fields[a][k]) for a in ("fx_N", "fy_N", "fz_N")))
+            w.write_message("/rig/t3/right", m, log_time=t + 7, publish_time=t)
+        w.finish()
+    cmap = channel_map_from_toml(b'[[channel]]\ntopic = "/rig/t{i}/{side}"\nto = "/trolley/{i}/hub/{side}"\n'
+                                 b'time = "header.stamp"\n'
+                                 b'fields = { fz_N = "wrench.force.z", fy_N = "wrench.force.y" }\n', "ros1.toml")
+    got = read_run(path, channel_map=cmap).topic("/trolley/3/hub/right")
+    np.testing.assert_array_equal(got.t_ns, hub.t_ns[:200])
+    np.testing.assert_array_equal(got["fz_N"], hub["fz_N"][:200])
+    assert list(got.fields) == ["fy_N", "fz_N"]                 # in the log format's order
