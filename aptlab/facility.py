@@ -212,6 +212,13 @@ class Facility:
     source: str = field(default="<memory>", compare=False)
 
     @property
+    def wheel_mass_kg(self) -> float:
+        """Mass below a wheel-hub transducer [kg]: the wheel and tyre, the unsprung mass
+        less half the trailing arm and the knuckle (the twin's wheel body)."""
+        return self.trolley.unsprung_mass_kg - 0.5 * self.suspension.trailing_arm_mass_kg \
+            - self.suspension.knuckle_mass_kg
+
+    @property
     def total_load_N(self) -> float:
         """W: the static load of all trolleys together [N] (eqs 10-12)."""
         return self.geometry.n_trolleys * self.trolley.static_load_N

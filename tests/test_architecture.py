@@ -18,7 +18,7 @@ FLOORS = {
     1: ("config",),
     2: ("facility",),
     3: ("runlog",),
-    4: ("statics", "tyre", "road", "align"),
+    4: ("statics", "tyre", "road", "align", "hubload"),
     5: ("logs", "twin", "fusion", "damage", "compare", "recording", "design"),
     6: ("store",),
     7: ("report",),

@@ -28,6 +28,7 @@ from aptlab.damage.passes import (PATHS, PassReport, PassSettings, _in_ranges, _
 from aptlab.damage.fatigue import Rainflow, miner_table, rainflow, range_histogram
 from aptlab.damage.sources import excluded_ranges, shaft_angle, source_topic, wheel_forces
 from aptlab.errors import InputError
+from aptlab.hubload import hub_contact_topics
 from aptlab.units import KN, LBF
 
 MEPDG_SINGLE_AXLE_LB = np.arange(3000.0, 40001.0, 1000.0)
@@ -496,9 +497,10 @@ def damage_from_runlog(runlog, facility, source: str = "hub", *,
         Stations, trolleys, static load and path radii.
     source : {"hub", "twin", "fused", "truth"}
         Whose wheel forces (:data:`~aptlab.damage.sources.SOURCE_TOPICS`); the result's
-        ``source`` says which. Hub forces act at the wheel centre: they differ from the
-        contact-patch load by the unsprung mass' inertia, which fusion corrects; the hub
-        fz is used as the topic gives it (positive pressing on the pavement).
+        ``source`` says which. Hub forces act at the wheel centre: they are carried to
+        the contact patch by adding the wheel below the transducer
+        (:func:`aptlab.hubload.contact_from_hub`: its weight, its vertical inertia from
+        the hub's ``az_mps2`` and the centripetal term).
     equivalency : LoadEquivalency
     settings : PassSettings, optional
         Pass rules; by default built from ``min_speed_mps``.
@@ -516,7 +518,9 @@ def damage_from_runlog(runlog, facility, source: str = "hub", *,
     geo = facility.geometry
     if settings is None:
         settings = PassSettings(min_speed_radps=max(min_speed_mps, 0.0) / geo.track_radius_m)
-    trolleys, fz, fy = wheel_forces(runlog, source, geo.n_trolleys, t)
+    # a hub transducer does not weigh the wheel below it: its forces carried to the contact patch
+    forces = hub_contact_topics(runlog, facility) if source == "hub" else runlog
+    trolleys, fz, fy = wheel_forces(forces, source, geo.n_trolleys, t)
     if run_id is None:
         meta = getattr(runlog, "metadata", None) or {}
         run_id = meta.get("run_id") if isinstance(meta, Mapping) else None

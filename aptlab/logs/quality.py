@@ -22,6 +22,7 @@ import numpy as np
 
 from aptlab.runlog import (SETPOINT, SHAFT_STATE, Finding, QualityReport, RunLog, Topic, TopicStats,
                            topic_kind)
+from aptlab.units import G_MPS2
 
 MAX_FINDINGS_PER_KIND = 50
 """Findings listed per (topic, field, kind); the rest are summed into one more finding."""
@@ -61,7 +62,8 @@ OFFSET_LIMITS = {"speed_radps": 0.005, "torque_Nm": 200.0, "fx_N": 500.0, "fy_N"
 
 FZ_STATIC_TOLERANCE = 0.05
 """Relative deviation of a hub fz at standstill from half the trolley's static load
-(from the facility config) that is a warning [-]."""
+less the wheel's weight below the hub (from the facility config), or of a contact fz
+from half the load, that is a warning [-]."""
 
 
 # --- helpers ---------------------------------------------------------------------------
@@ -254,6 +256,7 @@ def _standstill(c: _Collector, log: RunLog) -> None:
     half_load = None
     if log.facility is not None:
         half_load = 0.5 * log.facility.trolley.static_load_N
+        below_hub_N = log.facility.wheel_mass_kg * G_MPS2   # a hub does not weigh the wheel below it
     for top in log.topics.values():
         kind = topic_kind(top.name)
         if kind in (None, "setpoint"):
@@ -268,10 +271,11 @@ def _standstill(c: _Collector, log: RunLog) -> None:
                     continue
                 mean = float(x[m].mean())
                 if check_fz:
-                    dev = mean - half_load
+                    expected = half_load - below_hub_N if kind == "hub" else half_load
+                    dev = mean - expected
                     bad = abs(dev) > FZ_STATIC_TOLERANCE * half_load
                     text = (f"{top.name}.fz_N at standstill {mean:.6g} N, {dev:+.4g} N from half "
-                            f"the trolley's static load")
+                            f"the trolley's static load" + (" less the wheel below the hub" if kind == "hub" else ""))
                     value = dev
                 else:
                     bad = abs(mean) > OFFSET_LIMITS[name]

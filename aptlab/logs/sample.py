@@ -61,7 +61,6 @@ def sample_runlog(duration_s: float = 5.0, rate_hz: float = 1000.0, seed: int = 
     alpha = np.where(t >= 2.0, 1.0 * DEG, 0.0)    # sideslip set point [rad]
     alpha = alpha * np.clip((t - 2.0) / 0.3, 0.0, 1.0)
     w = fac.trolley.static_load_N
-    m_u = fac.trolley.unsprung_mass_kg
     c_alpha_tyre = fac.tyre.cornering_stiffness_N_per_rad
     f_rr = fac.tyre.rolling_resistance_f0 + fac.tyre.rolling_resistance_K_s2_per_m2 * v ** 2
     m = w / G_MPS2
@@ -100,10 +99,13 @@ def sample_runlog(duration_s: float = 5.0, rate_hz: float = 1000.0, seed: int = 
                 suspension_topic(i, side), t_ns, {"stroke_m": np.round(stroke + noise(2e-5), 6)})
             if i in HUB_TROLLEYS:
                 rw = fac.tyre.unloaded_radius_m
+                # the hub weighs everything above the wheel: the contact force less the
+                # wheel's weight, vertical inertia and centripetal force (aptlab.hubload)
+                m_w = fac.wheel_mass_kg
                 hub = {
                     "fx_N": fx_contact + noise(40.0),
-                    "fy_N": fy_contact + noise(60.0),
-                    "fz_N": fz_contact - m_u * zdd * 0.5 + noise(120.0),
+                    "fy_N": fy_contact - m_w * (v / R) ** 2 * r_path + noise(60.0),
+                    "fz_N": fz_contact - m_w * (G_MPS2 + zdd * 0.5) + noise(120.0),
                     "mx_Nm": -fy_contact * rw + noise(30.0),
                     "my_Nm": fx_contact * rw + noise(20.0),
                     "mz_Nm": mz_contact + noise(15.0),

@@ -94,7 +94,7 @@ class RigGeometry:
         m_total = trolley.mass_kg
         m_arm = susp.trailing_arm_mass_kg
         m_knuckle = susp.knuckle_mass_kg
-        m_wheel = trolley.unsprung_mass_kg - 0.5 * m_arm - m_knuckle
+        m_wheel = facility.wheel_mass_kg
         if m_wheel <= 0.0:
             raise ValueError(f"{facility.source}: unsprung_mass_kg = {trolley.unsprung_mass_kg} "
                              f"leaves no wheel mass after half the arm and the knuckle")
