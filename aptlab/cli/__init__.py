@@ -27,6 +27,8 @@ COMMANDS = (
     # sub-command modules of aptlab.cli, in --help order
     "design",
     "inspect",
+    "map",
+    "importer",
     "replay",
     "compare",
     "evaluate",

@@ -223,6 +223,13 @@ def column_conversion(col: ColumnEntry, source: str, key: str) -> Conversion:
                                    "sign": col.sign}, kind or "", source, key)
 
 
+def name_pattern(pattern: str, sides: Mapping[str, str]) -> tuple[re.Pattern[str], tuple[str, ...]]:
+    """A name pattern with ``{i}`` and ``{side}`` as a regular expression (``sides``: how the
+    names spell a side), and its placeholders in the order they appear."""
+    names = tuple(_PLACEHOLDER.findall(pattern))
+    return _compile(pattern, names, sides), names
+
+
 def _names(table: Mapping[str, Any], source: str, section: str, valid, expected: str) -> dict[str, Any]:
     for k, v in table.items():
         if not valid(v):
