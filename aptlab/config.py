@@ -3,7 +3,7 @@
 A config dataclass declares each key as a field: :func:`quantity` for a number with
 its range and unit, :func:`array` for numbers, :func:`number_map` for a table of
 numbers by name, :func:`choice` for one of a few values, :func:`flag` for a boolean,
-:func:`text` for a string, :func:`section` for a nested table (its own dataclass),
+:func:`text` for a string, :func:`texts` for strings, :func:`section` for a nested table (its own dataclass),
 :func:`sections` for an array of tables, :func:`table` for a table handed as it is to
 another validator. :func:`build` turns one TOML table into the dataclass,
 :func:`build_variant` one whose dataclass a tag key names (``kind = "..."``); both
@@ -68,6 +68,14 @@ def text(default: Any = REQUIRED, doc: str = "", *, key: str | None = None,
     string and what it asks for."""
     return field(default=default, metadata={"kind": "str", "key": key, "valid": valid,
                                             "expected": expected, "doc": doc})
+
+
+def texts(default: tuple[str, ...] = (), doc: str = "", *, valid: Callable[[str], bool] | None = None,
+          expected: str = "an array of strings", nonempty: bool = False) -> Any:
+    """An array of strings, as a tuple; ``valid``/``expected``: a test of each string and
+    what it asks for; ``nonempty``: at least one string."""
+    return field(default=default, metadata={"kind": "texts", "valid": valid, "expected": expected,
+                                            "nonempty": nonempty, "doc": doc})
 
 
 def section(cls: type, doc: str = "", *, required: bool = False, switch: bool | None = None) -> Any:
@@ -227,6 +235,11 @@ def _value(f: dataclasses.Field, key: str, value: Any, source: str, section: str
         if not isinstance(value, str) or (meta["valid"] is not None and not meta["valid"](value)):
             raise ConfigError(f"{where}; expected {meta['expected']}")
         return value
+    if kind == "texts":
+        if (not isinstance(value, (list, tuple)) or (meta["nonempty"] and not value)
+                or not all(isinstance(x, str) and (meta["valid"] is None or meta["valid"](x)) for x in value)):
+            raise ConfigError(f"{where}; expected {meta['expected']}")
+        return tuple(value)
     integer = _is_integer(f)
     if kind == "array":
         return _array(value, key, meta, integer, where)

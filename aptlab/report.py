@@ -1,7 +1,8 @@
 """The nightly report: one HTML page with PNG plots, written into the store.
 
 ``STORE/reports/<UTC time>/index.html``: the runs of the night and their status, the
-failures and why, the cumulative ESAL per station with tonight's share, sensor and
+failures and why, the stages partial runs skipped and why, the files of the incoming
+folder not processed and why, the cumulative ESAL per station with tonight's share, sensor and
 model health (offsets drifting at standstill, dead or stuck channels, model residuals
 that grew against earlier nights, as when a damper wears out), and links to the
 recordings.
@@ -19,7 +20,7 @@ from typing import Any
 import pandas as pd
 
 from aptlab.runlog import parse_wheel_topic
-from aptlab.store import Pruned, Store, stored_damage
+from aptlab.store import Pruned, SkippedFile, Store, skipped_stages_text, stored_damage
 
 
 @dataclass
@@ -30,12 +31,20 @@ class NightSummary:
     already_done: int = 0
     processed: list[dict[str, Any]] = field(default_factory=list)
     failed: list[dict[str, Any]] = field(default_factory=list)
+    skipped: list[SkippedFile] = field(default_factory=list)
+    """The files of the incoming folder not processed (no run file, no run in it)."""
     pruned: list[Pruned] = field(default_factory=list)
     report: str | None = None
 
     @property
     def ok(self) -> bool:
-        return not self.failed
+        """Every file of the incoming folder was processed, fully or partially."""
+        return not self.failed and not self.skipped
+
+    @property
+    def partial(self) -> list[dict[str, Any]]:
+        """The runs processed without the stages they lacked the signals for."""
+        return [r for r in self.processed if r["status"] == "partial"]
 
 
 def write_night_report(store: Store, summary: NightSummary) -> Path:
@@ -51,8 +60,10 @@ def write_night_report(store: Store, summary: NightSummary) -> Path:
     sections = [f"<h1>aptlab nightly report</h1><p>{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} "
                 f"&middot; store <code>{html.escape(str(store.root))}</code></p>",
                 f"<p>{summary.found} runs found, {summary.already_done} already in the store, "
-                f"{len(summary.processed)} processed, <b>{len(summary.failed)} failed</b>.</p>"]
+                f"{len(summary.processed)} processed ({len(summary.partial)} partial), "
+                f"<b>{len(summary.failed)} failed</b>; <b>{len(summary.skipped)} files not processed</b>.</p>"]
     sections.append(_runs_table(store, summary))
+    sections.append(_skipped_table(summary.skipped))
     if total is not None:
         st = total.station_table()
         fig, axes = plt.subplots(2, 1, figsize=(11, 6.5), dpi=100, sharex=True)
@@ -82,7 +93,7 @@ def write_night_report(store: Store, summary: NightSummary) -> Path:
     index.write_text("<!doctype html><meta charset='utf-8'><title>aptlab nightly</title>"
                      "<style>body{font-family:sans-serif;max-width:1000px;margin:2em auto}"
                      "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}"
-                     ".failed{color:#b00}</style>" + "\n".join(sections), encoding="utf-8")
+                     ".failed{color:#b00}.partial{color:#a60}</style>" + "\n".join(sections), encoding="utf-8")
     return index
 
 
@@ -99,13 +110,28 @@ def _runs_table(store: Store, summary: NightSummary) -> str:
         q = res.get("quality") or {}
         rows.append({"run": html.escape(res["run_id"]), "status": res["status"],
                      "reason": html.escape(res.get("reason") or ""),
+                     "stages skipped": html.escape(skipped_stages_text(res.get("skipped_stages"))),
                      "time_s": f"{res.get('timings_s', {}).get('total', float('nan')):.1f}",
                      "data quality": html.escape(str(q.get("worst") or "clean")),
                      "recording": rrd})
     if not rows:
         return "<p>No new runs tonight.</p>"
     table = pd.DataFrame(rows).to_html(index=False, escape=False)
-    return "<h2>Runs</h2>" + table.replace("<td>failed</td>", "<td class='failed'>failed</td>")
+    for status in ("failed", "partial"):
+        table = table.replace(f"<td>{status}</td>", f"<td class='{status}'>{status}</td>")
+    return "<h2>Runs</h2>" + table
+
+
+def _skipped_table(skipped: list[SkippedFile]) -> str:
+    """The files of the incoming folder the night did not process, with the night each
+    was first named."""
+    if not skipped:
+        return ""
+    rows = [{"file": f.source_path, "reason": f.reason,
+             "since": time.strftime("%Y-%m-%d", time.gmtime(f.first_seen_ns / 1e9))} for f in skipped]
+    return ("<h2 class='failed'>Files not processed</h2><p>Neither runs processed nor ignored "
+            "(<code>[ingest] ignore</code>): they are named every night while they stay.</p>"
+            + pd.DataFrame(rows).to_html(index=False))
 
 
 HEALTH_KINDS = {"standstill_offset": "offset at standstill", "stuck": "stuck (dead) channel",

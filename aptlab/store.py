@@ -2,8 +2,10 @@
 
 Layout of a store folder::
 
-    catalog.sqlite          runs: content hash, status, reason, timings, versions, quality;
-                            pruned: the files retention removed (:meth:`Store.prune`)
+    catalog.sqlite          runs: content hash, status, reason, stages skipped, timings,
+                            versions, quality; pruned: the files retention removed
+                            (:meth:`Store.prune`); skipped_files: the files of the incoming
+                            folder the last night did not process, and why
     runs/facility=F/date=D/run=R/<table>.parquet   (Hive partitions: pandas, DuckDB, Spark)
     .staging/               tables being written (never read)
     .lock                   held by the process that writes (one nightly at a time)
@@ -16,6 +18,10 @@ run done. A process killed at any point leaves either no trace of the run or a
 is processed again and never counted twice. Readers only read runs the catalog says
 are done. Retention (:meth:`Store.prune`) removes only the files of :data:`PRUNABLE`
 (recordings, decimated estimates), never a catalog row or a damage table.
+
+The catalog's schema carries its version (SQLite's ``user_version``,
+:data:`SCHEMA_VERSION`); opening a store of an earlier version migrates it in one
+transaction, and a store of a later version is refused.
 """
 
 from __future__ import annotations
@@ -43,12 +49,23 @@ from aptlab.runlog import safe_run_id
 
 log = logging.getLogger(__name__)
 
-DONE = ("done", "done_with_losses")
+DONE = ("done", "done_with_losses", "partial")
+"""The statuses of a processed run: its tables are in the store and it is not tried again.
+``partial``: a stage the run lacked the signals for was skipped (``skipped_stages_json``)."""
+_DONE_SQL = f"({', '.join('?' * len(DONE))})"
+"""The placeholders of :data:`DONE` in a query."""
+STORE_ENTRIES = ("catalog.sqlite", "catalog.sqlite-wal", "catalog.sqlite-shm", "catalog.sqlite-journal",
+                 "runs", "reports", "cache", ".staging", ".lock")
+"""The names a store folder holds of its own (:meth:`Store.owns`)."""
+SCHEMA_VERSION = 2
+"""Version of the catalog's schema: 1 (``user_version`` 0) had no partial runs and no
+skipped files; 2 adds the status ``partial``, ``runs.skipped_stages_json`` and the
+``skipped_files`` table."""
 PRUNABLE = {"recording": "*.rrd", "estimates": "estimates.parquet"}
 """What retention may remove from a run's folder: kind -> file pattern. Nothing else."""
 
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS runs (
+_RUNS = """
+CREATE TABLE IF NOT EXISTS {name} (
     content_sha256   TEXT PRIMARY KEY,
     run_id           TEXT NOT NULL,
     facility_id      TEXT NOT NULL,
@@ -56,21 +73,26 @@ CREATE TABLE IF NOT EXISTS runs (
     partition        TEXT,
     source_path      TEXT NOT NULL,
     size_bytes       INTEGER NOT NULL,
-    status           TEXT NOT NULL CHECK (status IN ('running','done','done_with_losses','failed')),
+    status           TEXT NOT NULL CHECK (status IN ('running','done','done_with_losses','partial','failed')),
     reason           TEXT,
     started_at_ns    INTEGER NOT NULL,
     finished_at_ns   INTEGER,
     timings_json     TEXT,
     quality_json     TEXT,
     software_version TEXT NOT NULL,
-    attempts         INTEGER NOT NULL DEFAULT 1
-);
+    attempts         INTEGER NOT NULL DEFAULT 1,
+    skipped_stages_json TEXT
+)"""
+_RUNS_V1_COLUMNS = ("content_sha256, run_id, facility_id, run_date, partition, source_path, size_bytes, status, "
+                    "reason, started_at_ns, finished_at_ns, timings_json, quality_json, software_version, attempts")
+
+_SCHEMA = [_RUNS.format(name="runs"), """
 CREATE TABLE IF NOT EXISTS names (
     source_path      TEXT NOT NULL,
     content_sha256   TEXT NOT NULL REFERENCES runs(content_sha256),
     seen_at_ns       INTEGER NOT NULL,
     PRIMARY KEY (source_path, content_sha256)
-);
+)""", """
 CREATE TABLE IF NOT EXISTS pruned (
     content_sha256   TEXT NOT NULL REFERENCES runs(content_sha256),
     kind             TEXT NOT NULL,
@@ -79,13 +101,20 @@ CREATE TABLE IF NOT EXISTS pruned (
     rule             TEXT NOT NULL,
     pruned_at_ns     INTEGER NOT NULL,
     PRIMARY KEY (content_sha256, file)
-);
+)""", """
 CREATE TABLE IF NOT EXISTS rig_states (
     content_sha256   TEXT PRIMARY KEY REFERENCES runs(content_sha256),
     facility_id      TEXT NOT NULL,
     state_json       TEXT NOT NULL
-);
-"""
+)""", """
+CREATE TABLE IF NOT EXISTS skipped_files (
+    source_path      TEXT PRIMARY KEY,
+    incoming         TEXT NOT NULL,
+    content_sha256   TEXT,
+    reason           TEXT NOT NULL,
+    first_seen_ns    INTEGER NOT NULL,
+    last_seen_ns     INTEGER NOT NULL
+)"""]
 
 
 class StoreError(AptlabError):
@@ -106,6 +135,18 @@ class Pruned:
     file: str
     size_bytes: int
     rule: str
+
+
+@dataclass(frozen=True)
+class SkippedFile:
+    """A file of the incoming folder a night did not process: its path, why, its content
+    hash (None for a file not read) and when a night first named it for this reason
+    [UTC epoch ns; 0 until recorded]."""
+
+    source_path: str
+    reason: str
+    content_sha256: str | None = None
+    first_seen_ns: int = 0
 
 
 @dataclass(frozen=True)
@@ -157,8 +198,8 @@ class Store:
             db = sqlite3.connect(root / "catalog.sqlite", timeout=30.0, isolation_level=None)
             db.execute("PRAGMA journal_mode=WAL")
             db.execute("PRAGMA synchronous=FULL")
+            _create_or_migrate(db, root / "catalog.sqlite")
             db.execute("PRAGMA foreign_keys=ON")
-            db.executescript(_SCHEMA)
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{root / 'catalog.sqlite'}: cannot open the catalog ({exc})") from None
         return cls(root, db)
@@ -171,6 +212,15 @@ class Store:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    def owns(self, path: str | os.PathLike) -> bool:
+        """Whether ``path`` is one of the store's own files or folders (:data:`STORE_ENTRIES`),
+        as when the store is inside the incoming folder."""
+        try:
+            rel = Path(path).resolve().relative_to(self.root.resolve())
+        except ValueError:
+            return False
+        return bool(rel.parts) and rel.parts[0] in STORE_ENTRIES
 
     @contextmanager
     def write_lock(self, wait_s: float = 0.0) -> Iterator[None]:
@@ -264,12 +314,14 @@ class Store:
 
     def finish_run(self, sha256: str, tables: Mapping[str, pd.DataFrame] | None, *, losses: bool = False,
                    reason: str | None = None, timings_s: Mapping[str, float] | None = None,
-                   quality: Mapping | None = None, rig_state: Mapping | None = None) -> RunRecord:
+                   quality: Mapping | None = None, rig_state: Mapping | None = None,
+                   skipped_stages: Mapping[str, str] | None = None) -> RunRecord:
         """Write a run's tables into place, then mark it done in one transaction.
 
         ``tables=None`` takes what a worker already wrote into :meth:`staging_path`.
         ``rig_state`` is the twin update's fits, which later runs of the facility start
-        from (:meth:`rig_states`).
+        from (:meth:`rig_states`). ``skipped_stages`` (stage -> why) makes the run
+        ``partial``; else it is ``done``, or ``done_with_losses`` with ``losses``.
         """
         rec = self.lookup(sha256)
         if rec is None or rec.status != "running":
@@ -296,12 +348,13 @@ class Store:
             reason = "disk full" if exc.errno == errno.ENOSPC else f"cannot write tables ({exc.strerror or exc})"
             self.fail_run(sha256, reason)
             raise StoreError(f"{self.root}: {reason}") from None
-        status = "done_with_losses" if losses else "done"
+        status = "partial" if skipped_stages else "done_with_losses" if losses else "done"
         self.db.execute("BEGIN IMMEDIATE")
         self.db.execute("UPDATE runs SET status = ?, reason = ?, partition = ?, finished_at_ns = ?,"
-                        " timings_json = ?, quality_json = ? WHERE content_sha256 = ?",
+                        " timings_json = ?, quality_json = ?, skipped_stages_json = ? WHERE content_sha256 = ?",
                         (status, reason, partition, time.time_ns(), json.dumps(dict(timings_s or {})),
-                         json.dumps(quality or {}, default=str), sha256))
+                         json.dumps(quality or {}, default=str),
+                         json.dumps(dict(skipped_stages)) if skipped_stages else None, sha256))
         if rig_state is not None:
             self.db.execute("INSERT OR REPLACE INTO rig_states VALUES (?, ?, ?)",
                             (sha256, rec.facility_id, json.dumps(rig_state)))
@@ -313,8 +366,8 @@ class Store:
         rows = self.db.execute(       # only the newest per facility is read (a store keeps years of them)
             "SELECT facility_id, state_json FROM (SELECT s.facility_id, s.state_json, ROW_NUMBER() OVER"
             " (PARTITION BY s.facility_id ORDER BY r.finished_at_ns DESC) AS newest FROM rig_states s"
-            " JOIN runs r USING (content_sha256) WHERE r.status IN ('done', 'done_with_losses'))"
-            " WHERE newest = 1").fetchall()
+            f" JOIN runs r USING (content_sha256) WHERE r.status IN {_DONE_SQL})"
+            " WHERE newest = 1", DONE).fetchall()
         return {facility: json.loads(state) for facility, state in rows}
 
     def staging_path(self, sha256: str) -> Path:
@@ -329,6 +382,46 @@ class Store:
                             "WHERE content_sha256 = ?", (reason.splitlines()[0][:500], time.time_ns(), sha256))
         except sqlite3.OperationalError:   # the disk is full even for the catalog: the
             pass                           # row stays 'running' and the next open clears it
+
+    def forget_failed(self, sha256: str) -> None:
+        """Remove the failed row of a content (one found since not to be a run)."""
+        rec = self.lookup(sha256)
+        if rec is None or rec.status != "failed":
+            return
+        self.db.execute("BEGIN IMMEDIATE")
+        for table in ("names", "pruned", "rig_states", "runs"):
+            self.db.execute(f"DELETE FROM {table} WHERE content_sha256 = ?", (sha256,))
+        self.db.execute("COMMIT")
+
+    # ---- files not processed ---------------------------------------------------------
+    def set_skipped_files(self, incoming: str | os.PathLike, files: Iterable[SkippedFile]) -> list[SkippedFile]:
+        """Record the files of the folder ``incoming`` a night did not process, in place of
+        those the last night over that folder recorded (a file gone or processed since
+        leaves the list). A file named before for the same reason keeps the time it was
+        first named; returns the files as recorded."""
+        folder, now = str(Path(incoming).resolve()), time.time_ns()
+        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            before = dict(((path, reason), first) for path, reason, first in self.db.execute(
+                "SELECT source_path, reason, first_seen_ns FROM skipped_files WHERE incoming = ?", (folder,)))
+            self.db.execute("DELETE FROM skipped_files WHERE incoming = ?", (folder,))
+            out = []
+            for f in files:
+                f = SkippedFile(f.source_path, f.reason, f.content_sha256, before.get((f.source_path, f.reason), now))
+                self.db.execute("INSERT OR REPLACE INTO skipped_files VALUES (?, ?, ?, ?, ?, ?)",
+                                (f.source_path, folder, f.content_sha256, f.reason, f.first_seen_ns, now))
+                out.append(f)
+            self.db.execute("COMMIT")
+        except BaseException:
+            self.db.execute("ROLLBACK")
+            raise
+        return out
+
+    def skipped_files(self) -> list[SkippedFile]:
+        """The files the last night over each incoming folder did not process, by path."""
+        rows = self.db.execute("SELECT source_path, reason, content_sha256, first_seen_ns FROM skipped_files"
+                               " ORDER BY source_path").fetchall()
+        return [SkippedFile(*row) for row in rows]
 
     # ---- retention ---------------------------------------------------------------------
     def prune(self, kind: str, keep_nights: int = 0, max_bytes: int = 0) -> list[Pruned]:
@@ -346,7 +439,7 @@ class Store:
             raise StoreError(f"{self.root}: pruning needs the store's write lock")
         rows = self.db.execute(
             "SELECT content_sha256, run_date, partition FROM runs WHERE partition IS NOT NULL AND status IN "
-            "(?, ?) ORDER BY run_date DESC, finished_at_ns DESC, content_sha256", DONE).fetchall()
+            f"{_DONE_SQL} ORDER BY run_date DESC, finished_at_ns DESC, content_sha256", DONE).fetchall()
         nights = sorted({date for _, date, _ in rows}, reverse=True)
         recent = set(nights[:keep_nights]) if keep_nights else set(nights)
         kept_bytes, full, out = 0, False, []
@@ -462,6 +555,35 @@ class Store:
         return out
 
 
+def _create_or_migrate(db: sqlite3.Connection, path: Path) -> None:
+    """Create the catalog's tables, or bring an earlier schema to :data:`SCHEMA_VERSION`,
+    in one transaction (foreign keys off: the runs table is rebuilt)."""
+    if db.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION:
+        return                                          # as it should be: nothing written
+    db.execute("PRAGMA foreign_keys=OFF")
+    db.execute("BEGIN IMMEDIATE")
+    try:
+        version = db.execute("PRAGMA user_version").fetchone()[0]
+        if version > SCHEMA_VERSION:
+            raise StoreError(f"{path}: catalog schema {version} is of a later aptlab (this one reads "
+                             f"up to {SCHEMA_VERSION}); update aptlab")
+        if version < SCHEMA_VERSION and db.execute("SELECT 1 FROM sqlite_master WHERE name = 'runs'").fetchone():
+            db.execute(_RUNS.format(name="runs_v2"))         # a CHECK changes: the table is rebuilt
+            db.execute(f"INSERT INTO runs_v2 ({_RUNS_V1_COLUMNS}) SELECT {_RUNS_V1_COLUMNS} FROM runs")
+            db.execute("DROP TABLE runs")
+            db.execute("ALTER TABLE runs_v2 RENAME TO runs")
+            log.info("%s: catalog schema %d migrated to %d", path, max(version, 1), SCHEMA_VERSION)
+        for statement in _SCHEMA:
+            db.execute(statement)
+        if db.execute("PRAGMA foreign_key_check").fetchone() is not None:
+            raise StoreError(f"{path}: the catalog's references are broken; restore it from a backup")
+        db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+        db.execute("COMMIT")
+    except BaseException:
+        db.execute("ROLLBACK")
+        raise
+
+
 def _prunable_files(folder: Path | None, kind: str) -> list[Path]:
     """The regular files (not symlinks) of ``kind`` directly in a run folder."""
     if folder is None:
@@ -493,6 +615,16 @@ def _fsync_dir(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def skipped_stages_text(stages: Mapping[str, str] | str | None) -> str:
+    """A partial run's skipped stages in one line (``twin: why; compare: needs the
+    twin``), from the mapping or the catalog's ``skipped_stages_json``; "" for none."""
+    if isinstance(stages, str):
+        stages = json.loads(stages)
+    if not isinstance(stages, Mapping):          # None, or a catalog's NULL read by pandas
+        return ""
+    return "; ".join(f"{stage}: {why}" for stage, why in stages.items())
 
 
 def stored_damage(store: Store, exclude: Iterable[str] = ()) -> DamageResult | None:

@@ -15,6 +15,28 @@ PIPELINE_FORMAT_VERSION = 1
 """Version of the pipeline definition's format (its key ``format_version``)."""
 
 
+def _is_relative_glob(pattern: str) -> bool:
+    """A glob pattern relative to the incoming folder: names (with ``*``, ``?``,
+    ``[...]``) and ``**`` between ``/``, no empty name, no ``..``, not absolute."""
+    return bool(pattern) and not pattern.startswith("/") and all(p and p != ".." for p in pattern.split("/"))
+
+
+_GLOBS = "glob patterns relative to the incoming folder, like \"**/*.mcap\""
+
+
+@dataclass(frozen=True)
+class IngestSettings:
+    """Which files of the incoming folder are runs (:func:`aptlab.nightly.scan_incoming`)."""
+
+    patterns: tuple[str, ...] = cfg.texts(("**/*.mcap",), "files that are runs: glob patterns relative to "
+                                          "the incoming folder (** any number of folders)",
+                                          valid=_is_relative_glob, expected=f"an array of one or more {_GLOBS}",
+                                          nonempty=True)
+    ignore: tuple[str, ...] = cfg.texts((), "files that are no runs and need no mention (a DAQ's side "
+                                        "files): glob patterns as for patterns", valid=_is_relative_glob,
+                                        expected=f"an array of {_GLOBS}")
+
+
 @dataclass(frozen=True)
 class StageSettings:
     """Which optional stages run."""
@@ -102,6 +124,7 @@ class RetentionSettings:
 class PipelineConfig:
     """A pipeline definition (``pipelines/nightly.toml``)."""
 
+    ingest: IngestSettings = IngestSettings()
     stages: StageSettings = StageSettings()
     twin: TwinSettings = TwinSettings()
     damage: DamageSettings = DamageSettings()
@@ -118,8 +141,9 @@ class PipelineConfig:
         return out
 
 
-_PIPELINE_SECTIONS = {"stages": StageSettings, "twin": TwinSettings, "damage": DamageSettings,
-                      "recording": RecordingSettings, "run": RunSettings, "retention": RetentionSettings}
+_PIPELINE_SECTIONS = {"ingest": IngestSettings, "stages": StageSettings, "twin": TwinSettings,
+                      "damage": DamageSettings, "recording": RecordingSettings, "run": RunSettings,
+                      "retention": RetentionSettings}
 
 
 def pipeline_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> PipelineConfig:

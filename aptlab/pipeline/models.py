@@ -9,7 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
@@ -31,15 +31,29 @@ def ingest(path: str | Path) -> RunLog:
     return read_run(path)
 
 
+def twin_input_missing(runlog: RunLog) -> str | None:
+    """Why the twin cannot model this run (None if it can): it follows the run's
+    setpoints from its shaft angle at the start."""
+    setpoints = runlog.topics.get(SETPOINT)
+    if setpoints is None or len(setpoints) == 0:
+        return f"no {SETPOINT} samples: the twin needs the run's setpoints"
+    shaft = runlog.topics.get(SHAFT_STATE)
+    if shaft is None or len(shaft) == 0 or "angle_rad" not in shaft.fields:
+        return f"no {SHAFT_STATE} angle_rad samples: the twin needs the run's shaft angle"
+    return None
+
+
 @dataclass
 class ModelOutputs:
-    """What the twin, fusion and compare stages gave for one run (any may be None)."""
+    """What the twin, fusion and compare stages gave for one run (any may be None), and
+    the stages the run lacked the signals for (``skipped``: stage -> why)."""
 
     modelled: RunLog | None = None
     estimated: RunLog | None = None
     fusion: Any = None              # aptlab.fusion.estimator.FusionResult
     comparison: Any = None          # aptlab.compare.Comparison
     twin_update: Any = None         # aptlab.twin.updating.TwinUpdate
+    skipped: dict[str, str] = field(default_factory=dict)
 
     def tables(self, estimate_rate_hz: float) -> dict[str, pd.DataFrame]:
         """The tables the store keeps: decimated estimates, fusion's calibration and
@@ -134,10 +148,16 @@ def model_stages(runlog: RunLog, facility: Facility, config: PipelineConfig,
                  warm: Mapping[str, Any] | None = None) -> ModelOutputs:
     """Twin (unless ``modelled`` already holds its run, and ``update`` its update),
     then compare and fusion, as the pipeline definition asks (``on_stage`` as for
-    :func:`process_run`; ``warm`` as for :func:`update_run_twin`)."""
+    :func:`process_run`; ``warm`` as for :func:`update_run_twin`). A run the twin cannot
+    model (:func:`twin_input_missing`) skips the three: the outputs say why."""
     timings = {} if timings is None else timings
     out = ModelOutputs()
     if not config.stages.twin:
+        return out
+    missing = twin_input_missing(runlog) if modelled is None else None
+    if missing is not None:
+        out.skipped = {"twin": missing, **{stage: "needs the twin" for stage in ("compare", "fusion")
+                                           if getattr(config.stages, stage)}}
         return out
     on_stage("twin")
     t = time.perf_counter()

@@ -2,12 +2,17 @@
 
 :func:`process_run` is what the nightly calls for each run: it gives the run's status,
 its tables for the store and its recording.
+
+A run the twin cannot model (no setpoints, no shaft angle) skips the twin, compare and
+fusion and is ``partial``: damage comes from its hub transducers, as ``aptlab damage``
+counts it. A file without a sample of the log format is ``not_a_run``.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import re
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -35,13 +40,14 @@ class RunOutcome:
     run_id: str
     facility_id: str
     run_date: str
-    status: str                      # done, done_with_losses, failed
+    status: str                      # done, done_with_losses, partial, not_a_run, failed
     reason: str | None = None
     tables: dict[str, pd.DataFrame] = field(default_factory=dict)
     timings_s: dict[str, float] = field(default_factory=dict)
     quality: dict[str, Any] = field(default_factory=dict)
     recording: str | None = None
     rig_state: dict[str, Any] | None = None  # the twin update's fits, for later runs of the rig
+    skipped_stages: dict[str, str] = field(default_factory=dict)  # stage -> why (a partial run)
 
     def summary(self) -> dict[str, Any]:
         """Everything but the tables: what crosses back from a worker."""
@@ -50,10 +56,11 @@ class RunOutcome:
         return out
 
 
-def _run_identity(runlog: RunLog, path: Path) -> tuple[str, str, str]:
-    """The run's ``(run_id, facility_id, run date)``, safe as names in the store."""
+def _run_identity(runlog: RunLog, path: Path, run_name: str | None) -> tuple[str, str, str]:
+    """The run's ``(run_id, facility_id, run date)``, safe as names in the store: the id
+    the file's metadata gives, else ``run_name``, else the file's stem."""
     md = runlog.metadata
-    run_id = safe_run_id(md.get("run_id") or path.stem, sanitise=True)
+    run_id = safe_run_id(md.get("run_id") or run_name or path.stem, sanitise=True)
     facility_id = safe_run_id(md.get("facility_id") or "unknown", sanitise=True)
     start_ns = md.get("start_time_ns")
     try:
@@ -82,6 +89,30 @@ def _quality_summary(runlog: RunLog) -> dict[str, Any]:
     return out
 
 
+_ENCODING = re.compile(r"message encoding '([^']*)'")
+
+
+def no_sample_reason(skipped_topics: Mapping[str, str]) -> str:
+    """One line on why a file that read holds no run: its topics by what kept each out
+    (``RunLog.skipped_topics``), foreign ones counted by message encoding."""
+    foreign: dict[str, int] = {}
+    other: dict[str, int] = {}
+    for reason in skipped_topics.values():
+        reason = reason.split("; ")[0]
+        if reason.startswith(("foreign topic", "not in the channel map")):
+            match = _ENCODING.search(reason)
+            encoding = (match.group(1) if match else "") or "no encoding"
+            foreign[encoding] = foreign.get(encoding, 0) + 1
+        else:
+            other[reason] = other.get(reason, 0) + 1
+    parts = []
+    if foreign:
+        n = sum(foreign.values())
+        parts.append(f"{n} foreign topic{'s' * (n != 1)} ({', '.join(sorted(foreign))}), map them with a channel map")
+    parts += [f"{n} topic{'s' * (n != 1)} unread ({reason})" for reason, n in sorted(other.items())]
+    return "no topic of the log format: " + ("; ".join(parts) or "the file holds no message")
+
+
 def damage_tables(damage: DamageResult) -> dict[str, pd.DataFrame]:
     """The per-run damage tables the store keeps: the exact result (``damage_*``, which
     :func:`aptlab.store.stored_damage` sums over runs) and the tables an engineer reads."""
@@ -107,8 +138,11 @@ STAGES = ("ingest", "twin", "compare", "fusion", "damage", "recording")
 def process_run(path: str | Path, config: PipelineConfig = PipelineConfig(),
                 out_dir: str | Path | None = None, facility: Facility | None = None,
                 on_stage: Callable[[str], None] = lambda stage: None,
-                rig_states: Mapping[str, Mapping[str, Any]] | None = None) -> RunOutcome:
+                rig_states: Mapping[str, Mapping[str, Any]] | None = None,
+                run_name: str | None = None) -> RunOutcome:
     """Process one MCAP file into tables (and a recording in ``out_dir``).
+
+    ``run_name`` is the run's id when its metadata has none (default: the file's stem).
 
     ``rig_states`` holds, per facility id, the rig state the last runs left (the twin
     update starts from it, :func:`~aptlab.pipeline.models.update_run_twin`); the
@@ -116,7 +150,9 @@ def process_run(path: str | Path, config: PipelineConfig = PipelineConfig(),
 
     ``on_stage(name)`` is called as each stage of :data:`STAGES` the pipeline runs
     starts (a progress bar). Never raises for a bad file: an unreadable log or one
-    without the signals damage needs gives ``status="failed"`` with its reason. Nor for
+    without the signals damage needs gives ``status="failed"`` with its reason, one
+    without the twin's ``"partial"`` (:func:`~aptlab.pipeline.models.model_stages`), a
+    file that read but holds no sample of the log format ``"not_a_run"``. Nor for
     a fault of aptlab's own in one run (a night goes on with the others): that run fails
     with the stage and the error as its reason, and the traceback is logged.
     """
@@ -129,7 +165,7 @@ def process_run(path: str | Path, config: PipelineConfig = PipelineConfig(),
         stage[0] = name
         on_stage(name)
 
-    outcome = RunOutcome(str(path), safe_run_id(path.stem, sanitise=True), "unknown",
+    outcome = RunOutcome(str(path), safe_run_id(run_name or path.stem, sanitise=True), "unknown",
                          time.strftime("%Y-%m-%d"), "done", timings_s=timings)
     try:
         _process_run(outcome, config, out_dir, facility, enter, t0, timings, rig_states or {})
@@ -154,19 +190,23 @@ def _process_run(outcome: RunOutcome, config: PipelineConfig, out_dir: str | Pat
         outcome.status, outcome.reason = "failed", str(exc)
         return
     timings["ingest"] = time.perf_counter() - t0
-    outcome.run_id, outcome.facility_id, outcome.run_date = _run_identity(runlog, path)
+    outcome.run_id, outcome.facility_id, outcome.run_date = _run_identity(runlog, path, outcome.run_id)
     outcome.quality = _quality_summary(runlog)
     salvage = runlog.salvage
-    if salvage is not None and not salvage.clean:
+    clean = salvage is None or salvage.clean
+    if not clean:
         outcome.status = "done_with_losses"
         outcome.reason = "; ".join(sorted({x.reason for x in salvage.lost}))[:500] or "read with losses"
-    if not runlog.topics:
-        outcome.status, outcome.reason = "failed", f"{path}: no data could be read"
+    if not any(len(top) for top in runlog.topics.values()):
+        outcome.status, outcome.reason = (("not_a_run", no_sample_reason(runlog.skipped_topics)) if clean
+                                          else ("failed", f"{path}: no data could be read"))
         return
     facility = facility or runlog.facility or load_facility()
     try:
         models = model_stages(runlog, facility, config, timings, on_stage=on_stage,
                               warm=rig_states.get(outcome.facility_id))
+        if models.skipped:
+            outcome.status, outcome.skipped_stages = "partial", models.skipped
         state = models.twin_update.rig_state() if models.twin_update is not None else None
         if state is not None:
             outcome.rig_state = {**state.to_dict(), "facility_sha256": facility_sha256(facility)}
