@@ -235,6 +235,15 @@ class _RunBars:
         self.update([])
 
 
+def with_channel_map(config: PipelineConfig, path: str | Path) -> PipelineConfig:
+    """``config`` reading its runs through the channel map ``path`` (checked now, so a bad
+    map is one error before the night starts, not one per run)."""
+    from aptlab.logs.channelmap import load_channel_map
+
+    load_channel_map(path)
+    return dataclasses.replace(config, ingest=dataclasses.replace(config.ingest, map=str(Path(path).resolve())))
+
+
 def nightly(incoming: str | Path, store_root: str | Path, config: PipelineConfig = PipelineConfig(),
             *, workers: int | None = None, scheduler: str | None = None,
             progress: Callable[..., Any] | None = None) -> NightSummary:
@@ -248,6 +257,8 @@ def nightly(incoming: str | Path, store_root: str | Path, config: PipelineConfig
     incoming = Path(incoming)
     if not incoming.is_dir():
         raise InputError(f"{incoming}: no such folder of incoming runs")
+    if config.ingest.map:
+        config = with_channel_map(config, config.ingest.map)
     wrap = progress or (lambda it, **kw: it)
     summary = NightSummary()
     with Store.open(store_root) as store, store.write_lock(wait_s=config.run.lock_wait_s):
@@ -328,7 +339,7 @@ def _commit(store: Store, res: dict[str, Any], summary: NightSummary, not_runs: 
     try:
         store.finish_run(sha, None, losses=res["status"] == "done_with_losses", reason=res["reason"],
                          timings_s=res["timings_s"], quality=res["quality"], rig_state=res.get("rig_state"),
-                         skipped_stages=res.get("skipped_stages"))
+                         skipped_stages=res.get("skipped_stages"), channel_map=res.get("channel_map"))
     except StoreError as exc:
         res = {**res, "status": "failed", "reason": str(exc)}
         summary.failed.append(res)

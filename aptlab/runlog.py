@@ -587,7 +587,8 @@ class RunLog:
     mapped_topics : dict of str to list of str
         Foreign channels read through a channel map, with the topics each one fed.
     channel_map : dict of str to str
-        The channel map the log was read with (its path, name and sha256), empty without one.
+        The channel map that fed the log's topics (its path, name and sha256); empty when
+        none did.
     """
 
     topics: dict[str, Topic] = field(default_factory=dict)

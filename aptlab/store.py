@@ -81,7 +81,8 @@ CREATE TABLE IF NOT EXISTS {name} (
     quality_json     TEXT,
     software_version TEXT NOT NULL,
     attempts         INTEGER NOT NULL DEFAULT 1,
-    skipped_stages_json TEXT
+    skipped_stages_json TEXT,
+    channel_map_json TEXT
 )"""
 _RUNS_V1_COLUMNS = ("content_sha256, run_id, facility_id, run_date, partition, source_path, size_bytes, status, "
                     "reason, started_at_ns, finished_at_ns, timings_json, quality_json, software_version, attempts")
@@ -315,13 +316,15 @@ class Store:
     def finish_run(self, sha256: str, tables: Mapping[str, pd.DataFrame] | None, *, losses: bool = False,
                    reason: str | None = None, timings_s: Mapping[str, float] | None = None,
                    quality: Mapping | None = None, rig_state: Mapping | None = None,
-                   skipped_stages: Mapping[str, str] | None = None) -> RunRecord:
+                   skipped_stages: Mapping[str, str] | None = None,
+                   channel_map: Mapping[str, str] | None = None) -> RunRecord:
         """Write a run's tables into place, then mark it done in one transaction.
 
         ``tables=None`` takes what a worker already wrote into :meth:`staging_path`.
         ``rig_state`` is the twin update's fits, which later runs of the facility start
         from (:meth:`rig_states`). ``skipped_stages`` (stage -> why) makes the run
         ``partial``; else it is ``done``, or ``done_with_losses`` with ``losses``.
+        ``channel_map`` is the map the run was read with (its path, name and sha256).
         """
         rec = self.lookup(sha256)
         if rec is None or rec.status != "running":
@@ -351,10 +354,12 @@ class Store:
         status = "partial" if skipped_stages else "done_with_losses" if losses else "done"
         self.db.execute("BEGIN IMMEDIATE")
         self.db.execute("UPDATE runs SET status = ?, reason = ?, partition = ?, finished_at_ns = ?,"
-                        " timings_json = ?, quality_json = ?, skipped_stages_json = ? WHERE content_sha256 = ?",
+                        " timings_json = ?, quality_json = ?, skipped_stages_json = ?, channel_map_json = ?"
+                        " WHERE content_sha256 = ?",
                         (status, reason, partition, time.time_ns(), json.dumps(dict(timings_s or {})),
                          json.dumps(quality or {}, default=str),
-                         json.dumps(dict(skipped_stages)) if skipped_stages else None, sha256))
+                         json.dumps(dict(skipped_stages)) if skipped_stages else None,
+                         json.dumps(dict(channel_map)) if channel_map else None, sha256))
         if rig_state is not None:
             self.db.execute("INSERT OR REPLACE INTO rig_states VALUES (?, ?, ?)",
                             (sha256, rec.facility_id, json.dumps(rig_state)))

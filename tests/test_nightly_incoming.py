@@ -156,7 +156,7 @@ def test_run_ids_come_from_the_path_only_when_the_stem_collides(tmp_path):
     ({"patterns": ["/data/*.mcap"]}, r"relative to the incoming folder"),
     ({"patterns": ["../*.mcap"]}, r"relative to the incoming folder"),
     ({"ignore": [3]}, r"\[ingest\] ignore = \[3\]; expected an array of glob patterns"),
-    ({"pattern": ["*.mcap"]}, r"unknown key \[ingest\] 'pattern'; expected one of ignore, patterns"),
+    ({"pattern": ["*.mcap"]}, r"unknown key \[ingest\] 'pattern'; expected one of ignore, map, patterns"),
 ])
 def test_bad_ingest_sections_are_one_line(ingest, message):
     with pytest.raises(ConfigError, match=message) as err:

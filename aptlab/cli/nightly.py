@@ -15,7 +15,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from aptlab.nightly import nightly
+from aptlab.nightly import nightly, with_channel_map
 from aptlab.pipeline import load_pipeline
 from aptlab.store import skipped_stages_text
 
@@ -33,6 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--store", type=Path, required=True, metavar="STORE", help="the results store folder")
     parser.add_argument("--pipeline", type=Path, metavar="FILE",
                         help="pipeline definition (default: built-in, as pipelines/nightly.toml)")
+    parser.add_argument("--map", metavar="MAP.toml",
+                        help="channel map for foreign logs and CSV/MDF4 exports (overrides [ingest] map)")
     parser.add_argument("--workers", type=int, metavar="N", help="local worker processes")
     parser.add_argument("--scheduler", metavar="tcp://host:8786", help="run on this Dask cluster")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -41,6 +43,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     config = load_pipeline(args.pipeline)
+    if args.map is not None:
+        config = with_channel_map(config, args.map)
     if args.workers is not None and args.workers < 1:
         from aptlab.errors import InputError
         raise InputError(f"--workers {args.workers}: expected at least 1")

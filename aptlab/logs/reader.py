@@ -468,7 +468,7 @@ def _assemble(source: str, res: ScanResult, dec: _Decoders) -> RunLog:
         log.skipped_topics[topic] = reason if n is None else f"{reason}; {n} messages"
     log.salvage = _salvage(res, dec, log, events)
     log.mapped_topics = dict(dec.mapped)
-    if dec.map is not None:
+    if dec.map is not None and dec.mapped:
         log.channel_map = dec.map.describe()
     return log
 

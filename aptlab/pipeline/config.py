@@ -32,6 +32,8 @@ class IngestSettings:
                                           "the incoming folder (** any number of folders)",
                                           valid=_is_relative_glob, expected=f"an array of one or more {_GLOBS}",
                                           nonempty=True)
+    map: str = cfg.text("", doc="channel map that reads foreign logs and CSV or MDF4 exports (docs/log-format.md "
+                        "section 13); empty: none")
     ignore: tuple[str, ...] = cfg.texts((), "files that are no runs and need no mention (a DAQ's side "
                                         "files): glob patterns as for patterns", valid=_is_relative_glob,
                                         expected=f"an array of {_GLOBS}")

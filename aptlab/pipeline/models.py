@@ -24,11 +24,26 @@ from aptlab.runlog import (SETPOINT, SHAFT_STATE, SIDES, RunLog, Topic, is_truth
                            parse_wheel_topic)
 
 
-def ingest(path: str | Path) -> RunLog:
-    """Read a run with salvage and its data-quality report."""
+TABLE_SUFFIXES = (".csv", ".mf4", ".mdf")
+"""Files read as tables (CSV and ASAM MDF4 exports) through a channel map's columns."""
+
+
+def ingest(path: str | Path, channel_map: str = "") -> RunLog:
+    """Read a run with salvage and its data-quality report; ``channel_map`` (a map file,
+    docs/log-format.md section 13) reads foreign channels, and CSV or MDF4 exports by
+    its ``[[column]]`` entries."""
+    from aptlab.logs.channelmap import load_channel_map
     from aptlab.logs.reader import read_run
 
-    return read_run(path)
+    cmap = load_channel_map(channel_map) if channel_map else None
+    if Path(path).suffix.lower() in TABLE_SUFFIXES:
+        from aptlab.logs.importing import read_table
+
+        if cmap is None:
+            raise InputError(f"{path}: a CSV or MDF4 export is read through a channel map's [[column]] "
+                             "entries: give one with --map or [ingest] map")
+        return read_table(path, cmap)
+    return read_run(path, channel_map=cmap)
 
 
 def twin_input_missing(runlog: RunLog) -> str | None:

@@ -48,6 +48,7 @@ class RunOutcome:
     recording: str | None = None
     rig_state: dict[str, Any] | None = None  # the twin update's fits, for later runs of the rig
     skipped_stages: dict[str, str] = field(default_factory=dict)  # stage -> why (a partial run)
+    channel_map: dict[str, str] = field(default_factory=dict)     # the map it was read with (path, name, sha256)
 
     def summary(self) -> dict[str, Any]:
         """Everything but the tables: what crosses back from a worker."""
@@ -185,13 +186,14 @@ def _process_run(outcome: RunOutcome, config: PipelineConfig, out_dir: str | Pat
     path = Path(outcome.source_path)
     on_stage("ingest")
     try:
-        runlog = ingest(path)
+        runlog = ingest(path, config.ingest.map)
     except AptlabError as exc:
         outcome.status, outcome.reason = "failed", str(exc)
         return
     timings["ingest"] = time.perf_counter() - t0
     outcome.run_id, outcome.facility_id, outcome.run_date = _run_identity(runlog, path, outcome.run_id)
     outcome.quality = _quality_summary(runlog)
+    outcome.channel_map = dict(runlog.channel_map)
     salvage = runlog.salvage
     clean = salvage is None or salvage.clean
     if not clean:
@@ -202,6 +204,8 @@ def _process_run(outcome: RunOutcome, config: PipelineConfig, out_dir: str | Pat
                                           else ("failed", f"{path}: no data could be read"))
         return
     facility = facility or runlog.facility or load_facility()
+    if not runlog.metadata.get("facility_id"):        # a foreign log: the facility it is processed as
+        outcome.facility_id = safe_run_id(facility.facility_id, sanitise=True)
     try:
         models = model_stages(runlog, facility, config, timings, on_stage=on_stage,
                               warm=rig_states.get(outcome.facility_id))
