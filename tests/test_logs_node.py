@@ -71,3 +71,57 @@ def test_typescript_reader_counts_topics_and_reads_metadata(node_dir, tmp_path, 
         assert hub["decoded"]["fz_N"] == fz[0]
     else:
         assert hub["decoded"]["fz_N"] == fz[:block].tolist()
+
+
+def test_a_foreign_json_log_written_by_the_typescript_writer_reads_through_a_map(node_dir, tmp_path):
+    """@mcap/core's McapWriter writes a DAQ's JSON log (its own topic names, Foxglove stamps);
+    aptlab reads it through a channel map into the native values, to the last bit."""
+    from aptlab.logs import read_run
+    from aptlab.logs.channelmap import channel_map_from_toml
+    from aptlab.runlog import SHAFT_STATE
+
+    shutil.copy(SCRIPT.parent / "write_foreign.mjs", node_dir / "write_foreign.mjs")
+    n = 300
+
+    def stamp(t):
+        return {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000}
+
+    topics = {}
+    shaft = LOG.topic(SHAFT_STATE)
+    topics["/acme/shaft"] = {"t_ns": [str(t) for t in shaft.t_ns[:n].tolist()], "messages": [
+        {"timestamp": stamp(t), "angle": a, "speed": w} for t, a, w in
+        zip(shaft.t_ns[:n].tolist(), shaft["angle_rad"][:n].tolist(), shaft["speed_radps"][:n].tolist())]}
+    for side, tag in (("left", "IN"), ("right", "OUT")):
+        hub = LOG.topic(hub_topic(1, side))
+        topics[f"/acme/t1/{tag}/force"] = {"t_ns": [str(t) for t in hub.t_ns[:n].tolist()], "messages": [
+            {"timestamp": stamp(t), "force": {"x": x, "y": y, "z": z}} for t, x, y, z in
+            zip(hub.t_ns[:n].tolist(), *(hub[f][:n].tolist() for f in ("fx_N", "fy_N", "fz_N")))]}
+    (tmp_path / "in.json").write_text(json.dumps({"topics": topics}))
+    out = subprocess.run([NODE, "write_foreign.mjs", str(tmp_path / "in.json"), str(tmp_path / "acme.mcap")],
+                         cwd=node_dir, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    cmap = channel_map_from_toml(b"""
+[sides]
+IN = "left"
+OUT = "right"
+
+[[channel]]
+topic = "/acme/shaft"
+to = "/shaft/state"
+time = "timestamp"
+fields = { angle_rad = "angle", speed_radps = "speed" }
+
+[[channel]]
+topic = "/acme/t{i}/{side}/force"
+to = "/trolley/{i}/hub/{side}"
+time = "timestamp"
+fields = { fx_N = "force.x", fy_N = "force.y", fz_N = "force.z" }
+""", "acme.toml")
+    log = read_run(tmp_path / "acme.mcap", channel_map=cmap)
+    assert log.salvage.clean and "@mcap/core" in log.salvage.library
+    got = log.topic(SHAFT_STATE)
+    assert (got.t_ns == shaft.t_ns[:n]).all() and (got["angle_rad"] == shaft["angle_rad"][:n]).all()
+    for side in ("left", "right"):
+        got, want = log.topic(hub_topic(1, side)), LOG.topic(hub_topic(1, side))
+        for f in ("fx_N", "fy_N", "fz_N"):
+            assert (got[f] == want[f][:n]).all(), f

@@ -1,5 +1,7 @@
-"""A night of a real facility's logs: day folders, a ROS 2 file and a CSV export read
-through one channel map, a file that is no run; their results equal the native log's."""
+"""A real facility's logs: a night of day folders, a ROS 2 file and a CSV export read
+through one channel map and a file that is no run; a vendor's protobuf log and an MDF4
+file through theirs. Each run's fused forces, passes and ESAL per station equal the
+native log's."""
 
 import shutil
 import subprocess
@@ -75,18 +77,8 @@ def test_the_catalog_records_the_map_each_run_was_read_with(night):
 @pytest.mark.parametrize("run_id", ["daq", "export"])
 def test_fused_forces_and_esal_per_station_equal_the_native_logs(night, run_id):
     store, _, _ = night
-    for name in COMPARED:
-        want, got = _table(store, "sample-0001", name), _table(store, run_id, name)
-        assert list(got.columns) == list(want.columns) and len(got) == len(want), name
-        for col in want.columns:
-            if pd.api.types.is_numeric_dtype(want[col]):
-                # relative to the column's scale: a mean lateral force near 0 N is a difference of large ones
-                w = want[col].to_numpy(float)
-                scale = np.nanmax(np.abs(w)) if np.isfinite(w).any() else 0.0
-                np.testing.assert_allclose(got[col].to_numpy(float), w, rtol=1e-9, atol=1e-9 * scale,
-                                           err_msg=f"{name}.{col}")
-            else:
-                assert (got[col] == want[col]).all(), f"{name}.{col}"
+    _assert_tables_equal({n: _table(store, run_id, n) for n in COMPARED},
+                         {n: _table(store, "sample-0001", n) for n in COMPARED})
 
 
 def test_a_bad_map_stops_the_night_before_it_starts(tmp_path):
@@ -97,3 +89,59 @@ def test_a_bad_map_stops_the_night_before_it_starts(tmp_path):
                           str(tmp_path / "store"), "--map", str(bad)], capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and out.stderr.count("\n") == 1
     assert "channel[6].fields.displacement_m.unit" in out.stderr and not (tmp_path / "store").exists()
+
+
+@pytest.fixture(scope="module")
+def quick():
+    """The pipeline as the night above runs it: no twin update, no recording."""
+    import dataclasses
+
+    from aptlab.pipeline import PipelineConfig
+
+    c = PipelineConfig()
+    return dataclasses.replace(c, twin=dataclasses.replace(c.twin, update=False),
+                               stages=dataclasses.replace(c.stages, recording=False))
+
+
+@pytest.fixture(scope="module")
+def native_tables(quick):
+    from aptlab.pipeline import process_run
+
+    return process_run(SAMPLE, quick).tables
+
+
+def _assert_tables_equal(got_tables, want_tables):
+    for name in COMPARED:
+        want, got = want_tables[name], got_tables[name]
+        assert list(got.columns) == list(want.columns) and len(got) == len(want), name
+        for col in want.columns:
+            if not pd.api.types.is_numeric_dtype(want[col]):
+                assert (got[col] == want[col]).all(), f"{name}.{col}"
+                continue
+            # relative to the column's scale: a mean lateral force near 0 N is a difference of large ones
+            w = want[col].to_numpy(float)
+            scale = np.nanmax(np.abs(w)) if np.isfinite(w).any() else 0.0
+            np.testing.assert_allclose(got[col].to_numpy(float), w, rtol=1e-9, atol=1e-9 * scale,
+                                       err_msg=f"{name}.{col}")
+
+
+@pytest.mark.parametrize("kind", ["protobuf", "mdf4"])
+def test_a_vendor_protobuf_log_and_an_mdf4_file_give_the_native_results(kind, quick, native_tables, tmp_path):
+    import dataclasses
+
+    from aptlab.pipeline import process_run
+
+    from foreign_logs import write_protobuf
+    from test_import import MDF_MAP, _write_mdf
+
+    native = read_run(SAMPLE)
+    if kind == "protobuf":
+        path, text = tmp_path / "vendor.mcap", write_protobuf(native, tmp_path / "vendor.mcap")
+    else:
+        path, text = tmp_path / "run.mf4", MDF_MAP
+        _write_mdf(native, path)
+    (tmp_path / "map.toml").write_text(text)
+    config = dataclasses.replace(quick, ingest=dataclasses.replace(quick.ingest, map=str(tmp_path / "map.toml")))
+    outcome = process_run(path, config)
+    assert outcome.status == "done", outcome.reason
+    _assert_tables_equal(outcome.tables, native_tables)
