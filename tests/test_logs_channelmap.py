@@ -171,3 +171,23 @@ def test_ros1_wrench_stamped_with_its_genpy_time_stamp(native, tmp_path):
     np.testing.assert_array_equal(got.t_ns, hub.t_ns[:200])
     np.testing.assert_array_equal(got["fz_N"], hub["fz_N"][:200])
     assert list(got.fields) == ["fy_N", "fz_N"]                 # in the log format's order
+
+
+@pytest.mark.parametrize("time, offset_ns", [("log", 250), ("publish", 0)])
+def test_the_records_log_or_publish_time(tmp_path, time, offset_ns):
+    from mcap.writer import Writer
+
+    path = tmp_path / "times.mcap"
+    t0 = 1_796_947_200_000_000_000
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        cid = w.register_channel("/daq/stroke_FL", "json", 0)
+        for k in range(50):                 # the DAQ logs each sample 250 ns after it published it
+            w.add_message(cid, log_time=t0 + k * 1_000_000 + 250, publish_time=t0 + k * 1_000_000,
+                          data=json.dumps({"s": 1e-3 * k}).encode())
+        w.finish()
+    cmap = channel_map_from_toml(f'[[channel]]\ntopic = "/daq/stroke_FL"\nto = "/trolley/2/suspension/left"\n'
+                                 f'time = "{time}"\nfields = {{ stroke_m = "s" }}\n'.encode(), "t.toml")
+    top = read_run(path, channel_map=cmap).topic("/trolley/2/suspension/left")
+    np.testing.assert_array_equal(top.t_ns, t0 + np.arange(50) * 1_000_000 + offset_ns)

@@ -5,8 +5,8 @@ A facility's DAQ names, encodes and scales its signals its own way (a ROS 2 syst
 a CSV export). A channel map is a TOML file (docs/log-format.md, section 13) that says,
 per foreign channel (or pattern of channels), which log-format topic it feeds, which
 field path of its messages holds each field, in what unit, with which sign, gain and
-offset, and which time stamps the samples (the record's log time or a stamp in the
-message). The reader applies it while decoding
+offset, and which time stamps the samples (the record's log or publish time, or a
+stamp in the message). The reader applies it while decoding
 (:func:`aptlab.logs.read_run`'s ``channel_map``); ``aptlab import`` applies its
 ``[[column]]`` part to CSV and MDF4 columns.
 
@@ -34,7 +34,10 @@ MAP_FORMAT_VERSION = 1
 
 LOG_TIME = "log"
 """A channel's ``time`` that stamps each sample with its MCAP record's log time (the
-default; otherwise ``time`` is the field path of a stamp in the message)."""
+default; otherwise ``time`` is ``PUBLISH_TIME`` or the field path of a stamp in the message)."""
+
+PUBLISH_TIME = "publish"
+"""A channel's ``time`` that stamps each sample with its MCAP record's publish time."""
 
 _PATH = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+\])*(\.[A-Za-z_][A-Za-z0-9_]*(\[[0-9]+\])*)*")
 _SEGMENT = re.compile(r"\.?([A-Za-z_][A-Za-z0-9_]*)|\[([0-9]+)\]")
@@ -69,7 +72,7 @@ class ChannelEntry:
     topic: str = cfg.text(doc="foreign topic, exact or a pattern with {i} and {side}")
     to: str = cfg.text(doc="log-format topic it feeds, with the same placeholders")
     fields: dict = cfg.table(doc="log-format field = path, or = { path, unit, gain, offset, sign }")
-    time: str = cfg.text(LOG_TIME, doc="'log' (the record's log time) or the field path of a time stamp")
+    time: str = cfg.text(LOG_TIME, doc="'log' or 'publish' (the record's times) or the field path of a time stamp")
     time_unit: str = cfg.text("s", doc="unit of a numeric time stamp field")
 
 
@@ -130,7 +133,7 @@ class Binding:
     topic: str                   # the log-format topic
     kind: str
     conversions: tuple[Conversion, ...]
-    time: str | tuple[str | int, ...]    # LOG_TIME or a field path
+    time: str | tuple[str | int, ...]    # LOG_TIME, PUBLISH_TIME or a field path
     time_scale_ns: float          # ns per unit of a numeric time field
     key: str                     # channel[2]
 
@@ -177,6 +180,11 @@ class ChannelMap:
                 continue
             out.append(Binding(target, kind, rule.conversions, rule.time, rule.time_scale_ns, rule.key))
         return out
+
+    @property
+    def uses_publish_time(self) -> bool:
+        """Whether a channel takes its records' publish times (the scanner then keeps them)."""
+        return any(rule.time == PUBLISH_TIME for rule in self.rules)
 
     def describe(self) -> dict[str, str]:
         """What the store records of the map a run was read with."""
@@ -283,13 +291,13 @@ def _rule(entry: ChannelEntry, k: int, sides: Mapping[str, str], source: str) ->
         raise ConfigError(f"{source}: {key}.fields is empty; expected field = path entries")
     conversions = tuple(_conversion(name, spec, kind, source, f"{key}.fields.{name}")
                         for name, spec in entry.fields.items())
-    if entry.time == LOG_TIME:
+    if entry.time in (LOG_TIME, PUBLISH_TIME):
         time: str | tuple[str | int, ...] = entry.time
     else:
         try:
             time = parse_path(entry.time)
         except ValueError as exc:
-            raise ConfigError(f"{source}: {key}.time = {entry.time!r}; expected 'log' or a "
+            raise ConfigError(f"{source}: {key}.time = {entry.time!r}; expected 'log', 'publish' or a "
                               f"field path ({exc})") from None
     try:
         time_scale = factor_to(entry.time_unit, "nanosecond")

@@ -18,7 +18,7 @@ import numpy as np
 
 from aptlab.errors import ConfigError
 
-from .channelmap import LOG_TIME, Binding
+from .channelmap import LOG_TIME, PUBLISH_TIME, Binding
 from .mcapfile import Channel, Schema
 
 Decode = Callable[[Any], Any]
@@ -142,7 +142,7 @@ class Extractor:
         mapping = isinstance(sample, dict)
         self.binding = binding
         self.getters = [getter(c.path, mapping) for c in binding.conversions]
-        self.time = None if binding.time == LOG_TIME else getter(binding.time, mapping)
+        self.time = None if binding.time in (LOG_TIME, PUBLISH_TIME) else getter(binding.time, mapping)
         for conv, get in zip(binding.conversions, self.getters):
             try:
                 float(get(sample))
@@ -157,9 +157,13 @@ class Extractor:
                 raise ConfigError(f"{source}: {binding.key}.time: {'.'.join(map(str, binding.time))!r} is not "
                                   f"a time stamp in the messages of {topic}") from None
 
-    def columns(self, msgs: list, log_times: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray], list[int]]:
-        """Sample times [ns], the converted fields and the indices of messages that lack one."""
+    def columns(self, msgs: list, log_times: np.ndarray, publish_times: np.ndarray | None = None
+                ) -> tuple[np.ndarray, dict[str, np.ndarray], list[int]]:
+        """Sample times [ns], the converted fields and the indices of messages that lack one
+        (``publish_times``: the records' publish times [ns], for a ``time = "publish"``)."""
         n = len(msgs)
+        if self.binding.time == PUBLISH_TIME:
+            log_times = publish_times
         try:
             raw = [np.fromiter(map(get, msgs), dtype=float, count=n) for get in self.getters]
             t = log_times if self.time is None else np.fromiter(

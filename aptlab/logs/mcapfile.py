@@ -160,8 +160,9 @@ class ScanResult:
     """Messages per channel from the summary's Statistics record (if valid)."""
 
 
-GroupCallback = Callable[[Channel, np.ndarray, list, bool], None]
-"""``(channel, log_times_ns, payloads, verified)`` for the messages of one channel."""
+GroupCallback = Callable[..., None]
+"""``(channel, log_times_ns, payloads, verified)`` for the messages of one channel, and
+their ``publish_times_ns`` after them when the scanner is made ``with_publish``."""
 
 ChunkFilter = Callable[[ChunkInfo], bool]
 
@@ -312,8 +313,9 @@ class McapScanner:
     def __init__(self, path: str, on_group: GroupCallback,
                  want_chunk: Callable[[ChunkInfo, "ScanResult"], bool] | None = None,
                  on_summary: Callable[["ScanResult", list[ChunkInfo]], None] | None = None,
-                 on_damage: Callable[[], None] | None = None) -> None:
+                 on_damage: Callable[[], None] | None = None, with_publish: bool = False) -> None:
         self.path = str(path)
+        self.with_publish = with_publish
         self.on_group = on_group
         self.want_chunk = want_chunk
         self.on_summary = on_summary
@@ -463,12 +465,12 @@ class McapScanner:
 
     def _scan_records(self, pos: int) -> None:
         mm, size, res = self.mm, self.size, self.res
-        batch: dict[int, tuple[list[int], list[bytes]]] = {}
+        batch: dict[int, tuple[list[int], list[bytes], list[int]]] = {}
         batch_n = 0
 
         def flush() -> None:
             nonlocal batch, batch_n
-            for cid, (times, payloads) in batch.items():
+            for cid, (times, payloads, published) in batch.items():
                 ch = res.channels.get(cid)
                 if ch is None:
                     self._event(f"{len(times)} messages on undefined channel {cid} dropped")
@@ -478,7 +480,8 @@ class McapScanner:
                 res.toplevel_channels.add(cid)
                 res.messages += len(times)
                 res.groups += 1
-                self.on_group(ch, np.array(times, dtype=np.uint64).astype(np.int64), payloads, False)
+                self.on_group(ch, np.array(times, dtype=np.uint64).astype(np.int64), payloads, False,
+                              *self._publish(published))
             batch, batch_n = {}, 0
 
         while pos < size:
@@ -505,14 +508,15 @@ class McapScanner:
                 if op == MESSAGE:
                     if length < 22:
                         raise _Bad("short message")
-                    cid, _seq, log_time, _pub = _MSG.unpack_from(mm, bs)
+                    cid, _seq, log_time, published = _MSG.unpack_from(mm, bs)
                     if cid not in res.channels:
                         raise _Bad(f"message on undefined channel {cid}")
                     entry = batch.get(cid)
                     if entry is None:
-                        entry = batch[cid] = ([], [])
+                        entry = batch[cid] = ([], [], [])
                     entry[0].append(log_time)
                     entry[1].append(bytes(mm[bs + 22:be]))
+                    entry[2].append(published)
                     batch_n += 1
                     self._note_time(log_time)
                     if batch_n >= _TOPLEVEL_BATCH:
@@ -687,18 +691,22 @@ class McapScanner:
             res.chunks_unverified += 1
         self._deliver(groups, verified)
 
-    def _deliver(self, groups: dict[int, tuple[list[int], list]], verified: bool) -> int:
+    def _publish(self, published: list[int]) -> tuple[np.ndarray, ...]:
+        """The publish times [ns] of a group, as the callback takes them (none unless ``with_publish``)."""
+        return (np.array(published, dtype=np.uint64).astype(np.int64),) if self.with_publish else ()
+
+    def _deliver(self, groups: dict[int, tuple[list[int], list, list[int]]], verified: bool) -> int:
         """Hand a chunk's message groups to the callback; return the number of messages."""
         res = self.res
         total = 0
-        for cid, (times, payloads) in groups.items():
+        for cid, (times, payloads, published) in groups.items():
             ch = res.channels[cid]
             res.messages += len(times)
             if not verified:
                 res.unverified_messages += len(times)
             t = np.array(times, dtype=np.uint64).astype(np.int64)
             res.groups += 1
-            self.on_group(ch, t, payloads, verified)
+            self.on_group(ch, t, payloads, verified, *self._publish(published))
             total += len(times)
             if len(times):
                 self._note_time(int(t.max()))
@@ -773,7 +781,7 @@ class McapScanner:
                                                                usize, ucrc)
             pos = be
 
-    def _chunk_records(self, data: bytes, partial: bool = False) -> dict[int, tuple[list[int], list]]:
+    def _chunk_records(self, data: bytes, partial: bool = False) -> dict[int, tuple[list[int], list, list[int]]]:
         """Schemas, channels and messages of one decompressed, verified chunk.
 
         ``partial``: ``data`` is the prefix of a cut chunk; a record running past its end
@@ -782,7 +790,7 @@ class McapScanner:
         view = memoryview(data)
         n = len(data)
         pos = 0
-        groups: dict[int, tuple[list[int], list]] = {}
+        groups: dict[int, tuple[list[int], list, list[int]]] = {}
         channels = self.res.channels
         hdr, msg = _HDR.unpack_from, _MSG.unpack_from
         new_schemas, new_channels = [], []
@@ -800,14 +808,15 @@ class McapScanner:
             if op == MESSAGE:
                 if length < 22:
                     raise _Bad("short message")
-                cid, _seq, log_time, _pub = msg(data, bs)
+                cid, _seq, log_time, published = msg(data, bs)
                 g = groups.get(cid)
                 if g is None:
                     if cid not in channels and cid not in {c.id for c in new_channels}:
                         raise _Bad(f"message on undefined channel {cid}")
-                    g = groups[cid] = ([], [])
+                    g = groups[cid] = ([], [], [])
                 g[0].append(log_time)
                 g[1].append(view[bs + 22:be])
+                g[2].append(published)
             elif op == SCHEMA:
                 new_schemas.append(parse_schema(data, bs, be))
             elif op == CHANNEL:

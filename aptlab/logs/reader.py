@@ -137,14 +137,17 @@ class _Decoders:
         self.mapped[ch.topic] = [b.topic for b in keep]
         return ("map", [decode, keep, None], None), None
 
-    def on_group(self, ch: Channel, log_times: np.ndarray, payloads: list, verified: bool) -> None:
+    def on_group(self, ch: Channel, log_times: np.ndarray, payloads: list, verified: bool,
+                 publish_times: np.ndarray | None = None) -> None:
         """Queue a group; groups are decoded in batches per channel (fewer, larger
         vectorized decodes) once :data:`PENDING_BYTES` are queued, at damage and at the end."""
         entry = self.pending.get(ch.id)
         if entry is None:
-            entry = self.pending[ch.id] = (ch, [], [])
+            entry = self.pending[ch.id] = (ch, [], [], [])
         entry[1].append(log_times)
         entry[2].extend(payloads)
+        if publish_times is not None:
+            entry[3].append(publish_times)
         size = sum(map(len, payloads))
         # decoded JSON objects take ~10x their text: queue less of it
         self.pending_bytes += size * 4 if ch.message_encoding == "json" else size
@@ -153,13 +156,14 @@ class _Decoders:
 
     def flush(self) -> None:
         pending, self.pending, self.pending_bytes = self.pending, {}, 0
-        for ch, times, payloads in pending.values():
+        for ch, times, payloads, published in pending.values():
             lt = times[0] if len(times) == 1 else np.concatenate(times)
-            self._decode(ch, lt, payloads)
+            self._decode(ch, lt, payloads, np.concatenate(published) if published else None)
 
-    def _decode(self, ch: Channel, log_times: np.ndarray, payloads: list) -> None:
+    def _decode(self, ch: Channel, log_times: np.ndarray, payloads: list,
+                publish_times: np.ndarray | None = None) -> None:
         try:
-            self._on_group(ch, log_times, payloads)
+            self._on_group(ch, log_times, payloads, publish_times)
         except ConfigError:       # the channel map does not fit the file: the user's to fix
             raise
         except Exception as exc:  # a decoder bug must not stop the salvage of the rest
@@ -170,13 +174,14 @@ class _Decoders:
                 acc.dropped += len(payloads)
                 acc.dropped_times.extend([int(log_times.min()), int(log_times.max())])
 
-    def _on_group(self, ch: Channel, log_times: np.ndarray, payloads: list) -> None:
+    def _on_group(self, ch: Channel, log_times: np.ndarray, payloads: list,
+                  publish_times: np.ndarray | None = None) -> None:
         how, layout, kind = self._decoder(ch)
         if how == "skip":
             self.skipped_counts[ch.topic] = self.skipped_counts.get(ch.topic, 0) + len(payloads)
             return
         if how == "map":
-            self._on_mapped(ch, log_times, payloads, layout)
+            self._on_mapped(ch, log_times, payloads, layout, publish_times)
             return
         known = KIND_FIELDS[kind]
         if how == "pb":
@@ -193,13 +198,15 @@ class _Decoders:
                                     "fields not in the log format ignored")
         self._accumulate(ch.topic, kind, t, keep, log_times[bad] if bad else None, ch.topic)
 
-    def _on_mapped(self, ch: Channel, log_times: np.ndarray, payloads: list, state: list) -> None:
+    def _on_mapped(self, ch: Channel, log_times: np.ndarray, payloads: list, state: list,
+                   publish_times: np.ndarray | None = None) -> None:
         """Decode a mapped channel's messages and feed each topic it is bound to."""
         decode, bindings, extractors = state
         msgs, bad = foreign.decode_all(decode, payloads)
         undecoded = log_times[bad]
         if bad:
             log_times = np.delete(log_times, bad)
+            publish_times = None if publish_times is None else np.delete(publish_times, bad)
         if not msgs:
             for b in bindings:
                 self._accumulate(b.topic, b.kind, log_times[:0], {}, undecoded, ch.topic)
@@ -207,7 +214,7 @@ class _Decoders:
         if extractors is None:
             extractors = state[2] = [foreign.Extractor(b, msgs[0], ch.topic, self.map.source) for b in bindings]
         for ex in extractors:
-            t, fields, missing = ex.columns(msgs, log_times)
+            t, fields, missing = ex.columns(msgs, log_times, publish_times)
             lost = np.concatenate([undecoded, log_times[missing]]) if missing else undecoded
             self._accumulate(ex.binding.topic, ex.binding.kind, t, fields, lost, ch.topic)
 
@@ -329,7 +336,8 @@ def read_run(path: str | os.PathLike, topics: list[str] | None = None,
     dec = _Decoders(source, set(topics) if topics is not None else None, start_ns, end_ns, channel_map)
     on_summary, want = _chunk_filter(dec)
     scanner = McapScanner(source, dec.on_group, want_chunk=want, on_summary=on_summary,
-                          on_damage=dec.flush)
+                          on_damage=dec.flush,
+                          with_publish=channel_map is not None and channel_map.uses_publish_time)
     dec.res = scanner.res
     res = scanner.scan()       # damage is salvaged inside; anything raised here is a bug
     dec.flush()
