@@ -124,10 +124,13 @@ def realistic(tmp: Path, n_runs: int, run_s: float) -> list[str]:
     ideal_t = _night(ideal_in, tmp / "ideal-store", pipeline_from_dict(no_recording))
     real_t = _night(real_in, tmp / "real-store", pipeline_from_dict(no_recording))
     off_t = _night(real_in, tmp / "off-store", pipeline_from_dict({**no_recording, "twin": {"update": False}}))
+    mapped_t = _night(real_in, tmp / "mapped-store",
+                      pipeline_from_dict({**no_recording, "twin": {"update_fit": "space-mapping"}}))
     for label, times in (("ideal (rig = model)", ideal_t), ("realistic, update off", off_t),
-                         ("realistic", real_t)):
+                         ("realistic", real_t), ("realistic, space-mapping", mapped_t[:1])):
         for k, t in enumerate(times):
-            which = " (cold)" if label == "realistic" and k == 0 else " (warm)" if label == "realistic" else ""
+            which = " (cold)" if label.startswith("realistic") and k == 0 and "off" not in label \
+                else " (warm)" if label == "realistic" else ""
             print(f"nightly {label}{which}: {run_s:.0f} s run in {t['total']:5.1f} s = "
                   f"{run_s / t['total']:5.1f}x real time | {_shares(t)}")
     cold, warm = real_t[0], real_t[1:]
@@ -136,7 +139,9 @@ def realistic(tmp: Path, n_runs: int, run_s: float) -> list[str]:
     print(f"nightly realistic: update cold {cold.get('twin_update', 0):.1f} s, warm "
           f"{max(t.get('twin_update', 0) for t in warm) if warm else float('nan'):.2f} s; a warm run "
           f"{warm_total / off_total:.2f}x a run with the update off; the realistic cold run "
-          f"{cold['total'] / ideal_t[0]['total']:.1f}x the ideal one")
+          f"{cold['total'] / ideal_t[0]['total']:.1f}x the ideal one; with [twin] update_fit = "
+          f"\"space-mapping\" the cold update {mapped_t[0].get('twin_update', 0):.1f} s "
+          f"({cold.get('twin_update', 0) / max(mapped_t[0].get('twin_update', 0), 1e-9):.1f}x faster)")
     missed = []
     if run_s / cold["total"] < 20.0:
         missed.append(f"a realistic cold run at {run_s / cold['total']:.1f}x real time, under 20x")

@@ -19,10 +19,9 @@ BASE = {
 }
 
 
-def update_of(real):
+def update_of(real, config=PipelineConfig()):
     scn = scenario_from_dict({**BASE, "real": real}, source="test")
     measured = simulate_scenario(scn)
-    config = PipelineConfig()
     modelled = run_twin(measured, scn.facility, config)
     return update_run_twin(measured, modelled, scn.facility, config), modelled, measured, scn.facility
 
@@ -51,6 +50,21 @@ def test_a_stiffer_spring_on_a_random_road_is_found_and_the_others_left_alone(st
     assert np.allclose(got, [1.0, 1.2, 1.0], rtol=0.01), got
     assert fit.stroke_rms_after_m < 0.05 * fit.stroke_rms_before_m
     assert all(0.0 < s < 0.05 for s in fit.log_sigma.values())
+
+
+def test_the_space_mapped_fit_finds_the_same_spring_with_a_third_of_the_twin_runs(stiffer_spring):
+    import dataclasses
+
+    config = PipelineConfig()
+    config = dataclasses.replace(config, twin=dataclasses.replace(config.twin, update_fit="space-mapping"))
+    mapped, _, _, _ = update_of({"trolley": [{"trolley": 4, "spring_scale": 1.2}]}, config)
+    (fit,), (reference,) = mapped.fits, stiffer_spring[0].fits
+    assert mapped.consistent == [1, 2, 3] and fit.trolley == 4
+    for p in PARAMETERS:
+        assert abs(np.log(fit.factors[p] / reference.factors[p])) < 0.5 * reference.log_sigma[p] + 1e-3, p
+    assert fit.factors["spring_scale"] == pytest.approx(1.2, rel=0.01)
+    assert mapped.simulations <= stiffer_spring[0].simulations / 3, (mapped.simulations,
+                                                                      stiffer_spring[0].simulations)
 
 
 def test_the_factors_force_moments_predict_a_perturbed_twins_contact_forces(stiffer_spring):

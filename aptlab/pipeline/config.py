@@ -60,6 +60,11 @@ class TwinSettings:
     update: bool = cfg.flag(True, "before fusion, fit each trolley's damper rate and tyre stiffness "
                             "to its measured strokes (aptlab.twin.updating)")
     update_window_s: float = cfg.quantity(5.0, 3600.0, "s", "stretch of the run the update fits", default=30.0)
+    update_fit: str = cfg.choice("finite-differences", ("finite-differences", "space-mapping"),
+                                 "how the update's sensitivities are found: the full twin's finite differences "
+                                 "at every step (23-24 twin runs a cold run), or at a held setpoint the trolleys' "
+                                 "vertical model anchored to 2-3 full twin runs, differences only at the end "
+                                 "(5-6 twin runs; aptlab.twin.surrogate)")
     cache_dir: str = cfg.text("", "folder where the twin keeps the steady revolutions it simulated, for later "
                               "runs of the same rig and setpoint; empty: none (the nightly uses STORE/cache/twin)")
 

@@ -94,18 +94,25 @@ def run_twin(runlog: RunLog, facility: Facility, config: PipelineConfig, variati
     with ``cache``, a steady revolution is taken from (or kept in) ``[twin] cache_dir``.
     It keeps the contact forces and the sensors the run logged: the twin's hub
     transducers on a trolley that has none would be a GB an hour that nothing reads."""
-    from aptlab.twin.model_run import profiles_of, twin_of_run
+    from aptlab.twin.model_run import twin_of_run
 
-    tables = None
-    if config.twin.profiles_file:
-        tables = cfg.read_toml(config.twin.profiles_file, "road profile").get("profiles", {})
-    modelled = twin_of_run(runlog, facility, profiles_of(runlog, facility, tables), dt_s=config.twin.dt_s,
+    modelled = twin_of_run(runlog, facility, twin_profiles(runlog, facility, config), dt_s=config.twin.dt_s,
                            variations=variations, duration_s=duration_s,
                            cache_dir=(config.twin.cache_dir or None) if cache else None)
     logged = set(runlog.topics) | set(runlog.skipped_topics)     # a partial read knows the rest
     modelled.topics = {name: top for name, top in modelled.topics.items()
                        if name in logged or is_truth_topic(name) or name == SETPOINT}
     return modelled
+
+
+def twin_profiles(runlog: RunLog, facility: Facility, config: PipelineConfig) -> dict:
+    """The road the twin of a run drives: its scenario's, or the pipeline's ``[twin] profiles_file``."""
+    from aptlab.twin.model_run import profiles_of
+
+    tables = None
+    if config.twin.profiles_file:
+        tables = cfg.read_toml(config.twin.profiles_file, "road profile").get("profiles", {})
+    return profiles_of(runlog, facility, tables)
 
 
 def update_run_twin(runlog: RunLog, modelled: RunLog, facility: Facility, config: PipelineConfig,
@@ -115,17 +122,25 @@ def update_run_twin(runlog: RunLog, modelled: RunLog, facility: Facility, config
 
     ``warm`` is the rig state an earlier run of the same facility left
     (:meth:`~aptlab.twin.updating.RigState.to_dict` with its ``facility_sha256``): the
-    update starts from it when the run's facility model is the same. The twin of the
-    whole run is cached (``[twin] cache_dir``), its window's trial runs are not."""
-    from aptlab.twin.updating import RigState, update_twin
+    update starts from it when the run's facility model is the same. With ``[twin]
+    update_fit = "space-mapping"`` and a held operating point the fit runs on the
+    trolleys' vertical model (:class:`aptlab.twin.surrogate.LapRuns`): its few full twin
+    runs are cached (``[twin] cache_dir``), and the twin of the whole run reuses the last
+    one's revolution; the finite-difference fit caches only the whole run."""
+    from aptlab.twin.surrogate import LapRuns, VerticalModel
+    from aptlab.twin.updating import RigState, operating_point, update_twin
 
     if not config.twin.update:
         return None
     state = (RigState.from_dict(warm) if warm is not None
              and warm.get("facility_sha256") == facility_sha256(facility) else None)
+    point = operating_point(runlog)
+    lap_runs = None if point is None or config.twin.update_fit != "space-mapping" else LapRuns(VerticalModel.of_facility(facility), facility,
+                                                  twin_profiles(runlog, facility, config), point[0],
+                                                  config.twin.dt_s)
     return update_twin(runlog, facility.geometry.n_trolleys,
-                       lambda v, d: run_twin(runlog, facility, config, v, d, cache=d is None),
-                       window_s=config.twin.update_window_s, baseline=modelled, warm=state)
+                       lambda v, d: run_twin(runlog, facility, config, v, d, cache=d is None or lap_runs is not None),
+                       window_s=config.twin.update_window_s, baseline=modelled, warm=state, lap_runs=lap_runs)
 
 
 def facility_sha256(facility: Facility) -> str:
