@@ -217,6 +217,28 @@ def test_constant_load_gives_passes_times_lef(method, kw, load):
         assert tot.loc["inner", "esal_dynamic"] == 14400.0
 
 
+def test_per_station_headlines_are_the_station_tables_mean_and_max():
+    """A constant load that is heavier over stations 100-109: the headline says how much one
+    station received (mean, max and where), while the totals add all 360 up."""
+    t, theta, fz = constant_run(load_axle_N=80e3)
+    station = (np.mod(theta, 2 * np.pi) / (2 * np.pi) * 360).astype(int)
+    fz = fz * np.where((station >= 100) & (station < 110), 1.5, 1.0)[None, None, :]
+    res = dm.damage_from_arrays(t, theta, fz, n_stations=360, static_axle_load_N=80e3, with_rainflow=False)
+    head = res.station_headlines().set_index("path")
+    tab = res.station_table()
+    for path in ("inner", "outer", "axle"):
+        sub = tab[tab.path == path]
+        assert head.loc[path, "passes_mean"] == pytest.approx(sub.passes.mean())
+        assert head.loc[path, "esal_dynamic_mean"] == pytest.approx(sub.esal_dynamic.mean(), rel=1e-12)
+        assert head.loc[path, "esal_dynamic_max"] == pytest.approx(sub.esal_dynamic.max(), rel=1e-12)
+        worst = sub.loc[sub.esal_dynamic.idxmax()]
+        assert head.loc[path, "esal_dynamic_max_station"] == worst.station
+        assert worst.esal_dynamic > 1.9 * sub.esal_dynamic.min()    # one trolley in four 1.5x heavier: (3 + 1.5^4) / 4
+    assert head.loc["axle", "esal_dynamic_mean"] * 360 == pytest.approx(
+        res.totals().set_index("path").loc["axle", "esal_dynamic"], rel=1e-12)
+    assert res.summary()["per_station"][2]["path"] == "axle"
+
+
 def test_load_interpolated_at_the_station_angle_not_the_nearest_sample():
     # Irregular speed and load linear in the wheel angle: the interpolated load at each
     # pass is the load at the station's angle.

@@ -165,8 +165,17 @@ def format_summary(s: dict[str, Any]) -> str:
              f"static axle load {s['static_axle_load_N'] / KN:.1f} kN; "
              f"{rep['duration_ns'] / 1e9:.1f} s recorded, {rep['moving_ns'] / 1e9:.1f} s moving",
              "",
-             f"{'path':<6} {'passes':>8} {'ESAL dyn':>12} {'ESAL static':>12} {'ratio':>7} "
-             f"{'DLC':>7} {'mean kN':>8} {'peak kN':>8}"]
+             f"per station ({s['n_stations']} stations): mean and largest",
+             f"{'path':<6} {'passes':>8} {'max':>5} {'ESAL dyn':>10} {'max':>10} {'at station':>10} "
+             f"{'ESAL static':>11} {'ratio':>7}"]
+    for row in s.get("per_station", []):
+        lines.append(f"{row['path']:<6} {row['passes_mean']:>8.2f} {row['passes_max']:>5d} "
+                     f"{row['esal_dynamic_mean']:>10.4g} {row['esal_dynamic_max']:>10.4g} "
+                     f"{row['esal_dynamic_max_station']:>10d} {row['esal_static_mean']:>11.4g} "
+                     f"{_f(row['esal_ratio_mean'], '7.4f')}")
+    lines += ["", "totals (all stations):",
+              f"{'path':<6} {'passes':>8} {'ESAL dyn':>12} {'ESAL static':>12} {'ratio':>7} "
+              f"{'DLC':>7} {'mean kN':>8} {'peak kN':>8}"]
     for row in s["totals"]:
         lines.append(f"{row['path']:<6} {row['passes']:>8d} {row['esal_dynamic']:>12.4g} "
                      f"{row['esal_static']:>12.4g} {_f(row['esal_ratio'], '7.4f')} "

@@ -415,6 +415,25 @@ class DamageResult:
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"damage tables: not a stored damage result ({exc})") from None
 
+    def station_headlines(self) -> pd.DataFrame:
+        """Per wheel path and the axle, what one station of the pavement received: the
+        mean and the largest number of passes and of dynamic and static ESAL over the
+        stations, the station the most dynamic ESAL went to, and the mean dynamic/static
+        ratio of the stations that were passed (a pavement engineer's per-station view
+        of :meth:`totals`, which add all stations up)."""
+        st = self.station_table()
+        rows = []
+        for path, g in st.groupby("path", sort=False):
+            passed = g[g.passes > 0]
+            worst = g.loc[g.esal_dynamic.idxmax()] if len(passed) else None
+            rows.append({"path": path, "passes_mean": float(g.passes.mean()), "passes_max": int(g.passes.max()),
+                         "esal_dynamic_mean": float(g.esal_dynamic.mean()),
+                         "esal_dynamic_max": float(g.esal_dynamic.max()),
+                         "esal_dynamic_max_station": int(worst.station) if worst is not None else -1,
+                         "esal_static_mean": float(g.esal_static.mean()),
+                         "esal_ratio_mean": float(passed.esal_ratio.mean()) if len(passed) else math.nan})
+        return pd.DataFrame(rows)
+
     def summary(self, top: int = 5) -> dict[str, Any]:
         """Plain-data summary (for JSON): totals, report, most damaged stations."""
         st = self.station_table()
@@ -426,6 +445,7 @@ class DamageResult:
             "n_stations": self.n_stations,
             "static_axle_load_N": self.static_axle_load_N,
             "totals": self.totals().to_dict(orient="records"),
+            "per_station": self.station_headlines().to_dict(orient="records"),
             "report": self.report.to_dict(),
             "top_stations": axle.head(top)[["station", "passes", "esal_dynamic",
                                             "esal_static", "esal_ratio", "dlc",
