@@ -25,7 +25,7 @@ time, which divides the per-row cost of the file. Everything is logged with
 from __future__ import annotations
 
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -34,6 +34,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from aptlab.facility import Facility
+from aptlab.hubload import hub_contact_topics
 from aptlab.runlog import (SETPOINT, SHAFT_STATE, SIDES, RunLog, estimate_topic, hub_topic,
                            tie_rod_topic, truth_contact_topic)
 
@@ -195,7 +196,8 @@ def write_recording(path: str | Path, facility: Facility, measured: RunLog,
     ``measured`` is the ingested log (it may carry the simulator's truth topics),
     ``modelled`` the twin's log of the same run (same topics), ``estimated`` fusion's
     contact estimates (topics from :func:`estimate_topic`), ``damage`` cumulative
-    ESAL per station over time.
+    ESAL per station over time. The measured wheel forces are shown at the contact patch,
+    as the others are: the hub's with the wheel below it added (:mod:`aptlab.hubload`).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -203,11 +205,12 @@ def write_recording(path: str | Path, facility: Facility, measured: RunLog,
     name = options.name or measured.run_id or path.stem
     w = _Writer(path, blueprint(facility, has_damage=damage is not None), name)
     origin = (measured.span_ns or (0, 0))[0]
+    at_contact = replace(measured, topics=hub_contact_topics(measured, facility))
     try:
-        _log_rig(w, facility, measured, estimated, options)
+        _log_rig(w, facility, at_contact, estimated, options)
         for i in range(1, n + 1):
             for side in SIDES:
-                _log_wheel(w, i, side, measured, modelled, estimated, options, origin)
+                _log_wheel(w, i, side, at_contact, modelled, estimated, options, origin)
             _log_topic_fields(w, f"/signals/trolley{i}/tie_rod", tie_rod_topic(i),
                               ("displacement_m", "force_N"), measured, modelled, options, origin)
         _log_topic_fields(w, "/signals/shaft", SHAFT_STATE,

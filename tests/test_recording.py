@@ -13,7 +13,7 @@ from rerun.chunk import RrdReader
 
 from aptlab.logs.reader import read_run
 from aptlab.recording import DamageTimeline, RecordingOptions, envelope, merge_rows, write_recording
-from aptlab.runlog import RunLog, Topic, estimate_topic, hub_topic, truth_contact_topic
+from aptlab.runlog import SHAFT_STATE, RunLog, Topic, estimate_topic, hub_topic, truth_contact_topic
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data" / "sample_run.mcap"
 RERUN = Path(sys.executable).with_name("rerun")
@@ -99,8 +99,11 @@ def test_entities_and_the_embedded_blueprint(recording):
 
 
 def test_envelope_rows_and_values_match_the_input(run, recording):
+    """The measured series is the hub's load carried to the contact patch, enveloped."""
+    from aptlab.hubload import contact_from_hub
+
     info, window, opts = recording
-    hub = run.topic(hub_topic(1, "left"))
+    hub = contact_from_hub(run.topic(hub_topic(1, "left")), run.facility, "left", run.topic(SHAFT_STATE))
     t, v = read_series(info.path, "/signals/trolley1/left/fz_N")
     names = series_names(info.path, "/signals/trolley1/left/fz_N")
     cols = [names.index("left measured min"), names.index("left measured max")]
