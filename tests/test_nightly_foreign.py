@@ -145,3 +145,27 @@ def test_a_vendor_protobuf_log_and_an_mdf4_file_give_the_native_results(kind, qu
     outcome = process_run(path, config)
     assert outcome.status == "done", outcome.reason
     _assert_tables_equal(outcome.tables, native_tables)
+
+
+def test_damage_compare_and_replay_read_a_ros2_log_through_its_map(tmp_path):
+    native = read_run(SAMPLE)
+    (tmp_path / "map.toml").write_text(write_ros2(native, tmp_path / "daq.mcap"))
+
+    def aptlab(*args):
+        return subprocess.run([sys.executable, "-m", "aptlab", *map(str, args)], capture_output=True, text=True,
+                              timeout=600)
+
+    import json
+
+    want = json.loads(aptlab("damage", SAMPLE, "--json").stdout)["per_station"]
+    got = aptlab("damage", tmp_path / "daq.mcap", "--map", tmp_path / "map.toml", "--json")
+    assert got.returncode == 0, got.stderr
+    for w, g in zip(want, json.loads(got.stdout)["per_station"]):
+        assert g["path"] == w["path"] and g["esal_dynamic_mean"] == pytest.approx(w["esal_dynamic_mean"], rel=1e-9)
+    assert aptlab("damage", tmp_path / "daq.mcap").returncode == 2          # without the map: no hub topics
+    compared = aptlab("compare", tmp_path / "daq.mcap", "--map", tmp_path / "map.toml", "--json")
+    assert compared.returncode == 0, compared.stderr
+    assert any(c["topic"] == "/trolley/1/hub/left" for c in json.loads(compared.stdout)["channels"])
+    replayed = aptlab("replay", tmp_path / "daq.mcap", "--map", tmp_path / "map.toml", "-o", tmp_path / "daq.rrd")
+    assert replayed.returncode == 0, replayed.stderr
+    assert (tmp_path / "daq.rrd").stat().st_size > 100_000

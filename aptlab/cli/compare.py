@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from aptlab.nightly import with_channel_map
 from aptlab.pipeline import load_pipeline, modelled_run
 
 
@@ -23,6 +24,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                    description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("path", type=Path, metavar="RUN.mcap", help="the run's MCAP log")
     parser.add_argument("--pipeline", type=Path, metavar="FILE", help="pipeline definition ([twin] settings)")
+    parser.add_argument("--map", type=Path, metavar="MAP.toml",
+                        help="channel map for a foreign log or a CSV/MDF4 export (docs/log-format.md section 13)")
     parser.add_argument("--top", type=int, default=10, help="channels and stations listed (default 10)")
     parser.add_argument("--json", action="store_true", help="all channels and the worst stations as JSON")
     parser.add_argument("--out", type=Path, metavar="DIR", help="write CSV tables and PNG plots into DIR")
@@ -32,7 +35,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from aptlab.compare import compare_runs, write_plots
 
-    runlog, modelled, facility = modelled_run(args.path, load_pipeline(args.pipeline))
+    config = load_pipeline(args.pipeline)
+    if args.map is not None:
+        config = with_channel_map(config, args.map)
+    runlog, modelled, facility = modelled_run(args.path, config)
     cmp = compare_runs(runlog, modelled, facility)
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)

@@ -28,6 +28,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "damage", help="pavement damage of a run: passes, ESAL per station, load spectra",
         description=__doc__)
     parser.add_argument("path", type=Path, metavar="RUN.mcap", nargs="?", help="the run's MCAP log")
+    parser.add_argument("--map", type=Path, metavar="MAP.toml",
+                        help="channel map for a foreign log or a CSV/MDF4 export (docs/log-format.md section 13)")
     parser.add_argument("--store", type=Path, metavar="STORE",
                         help="instead of one run: the cumulative damage of every run in a nightly store")
     parser.add_argument("--facility", type=Path, metavar="FILE",
@@ -102,7 +104,7 @@ def _stored(store_path: Path, equivalency: dm.LoadEquivalency) -> tuple[dm.Damag
 
 def run(args: argparse.Namespace) -> int:
     from aptlab.facility import load_facility
-    from aptlab.logs import read_run
+    from aptlab.pipeline.models import ingest
 
     equivalency = equivalency_from_args(args)
     if args.top < 0:
@@ -112,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     if args.store is not None:
         result, facility_id = _stored(args.store, equivalency)
     else:
-        runlog = read_run(args.path)
+        runlog = ingest(args.path, str(args.map) if args.map is not None else "")
         facility = (load_facility(args.facility) if args.facility is not None
                     else runlog.facility or load_facility())
         if args.source == "twin":

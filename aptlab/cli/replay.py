@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from aptlab.errors import InputError
+from aptlab.nightly import with_channel_map
 from aptlab.pipeline import load_pipeline, replay
 
 
@@ -25,6 +26,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--to", dest="end_s", type=float, metavar="S", help="full-rate window up to S seconds")
     parser.add_argument("--full-rate", action="store_true", help="the whole run at full rate")
     parser.add_argument("--pipeline", type=Path, metavar="FILE", help="pipeline definition (damage, recording)")
+    parser.add_argument("--map", type=Path, metavar="MAP.toml",
+                        help="channel map for a foreign log or a CSV/MDF4 export (docs/log-format.md section 13)")
     parser.add_argument("--spawn", action="store_true", help="open the recording in the Rerun viewer")
     parser.set_defaults(run=run)
 
@@ -38,8 +41,10 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--{name[:-2].replace('start', 'from').replace('end', 'to')} {value}: "
                              f"expected seconds >= 0")
     out = args.output or args.path.with_suffix(".rrd")
-    info = replay(args.path, out, load_pipeline(args.pipeline), start_s=args.start_s, end_s=args.end_s,
-                  full_rate=args.full_rate)
+    config = load_pipeline(args.pipeline)
+    if args.map is not None:
+        config = with_channel_map(config, args.map)
+    info = replay(args.path, out, config, start_s=args.start_s, end_s=args.end_s, full_rate=args.full_rate)
     print(f"{info.path}: {info.size_bytes / 1e6:.1f} MB, {len(info.rows)} entities, "
           f"{sum(info.rows.values())} rows")
     if args.spawn:

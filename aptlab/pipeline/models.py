@@ -248,7 +248,7 @@ def _decimated_estimates(estimated: RunLog, rate_hz: float) -> pd.DataFrame:
 
 def modelled_run(path: str | Path, config: PipelineConfig = PipelineConfig()) -> tuple[RunLog, RunLog, Facility]:
     """A run and the twin's prediction of it: (measured, modelled, facility)."""
-    runlog = ingest(path)
+    runlog = ingest(path, config.ingest.map)
     if not runlog.topics:
         raise InputError(f"{path}: no data could be read")
     facility = runlog.facility or load_facility()

@@ -15,7 +15,7 @@ from aptlab.damage import DamageResult, damage_from_runlog
 from aptlab.errors import AptlabError, InputError
 from aptlab.facility import Facility, load_facility
 from aptlab.pipeline.config import PipelineConfig, pipeline_from_dict
-from aptlab.pipeline.models import ModelOutputs, ingest, model_stages, run_twin, update_run_twin
+from aptlab.pipeline.models import TABLE_SUFFIXES, ModelOutputs, ingest, model_stages, run_twin, update_run_twin
 from aptlab.runlog import MAX_TROLLEYS, SETPOINT, SHAFT_STATE, SIDES, RunLog, suspension_topic
 from aptlab.units import NS_PER_S
 
@@ -60,13 +60,13 @@ def replay(path: str | Path, out: str | Path, config: PipelineConfig = PipelineC
         ctx = multiprocessing.get_context("forkserver")
         with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
             twin = pool.submit(_twin_job, str(path), config.to_dict())
-            runlog = ingest(path)
+            runlog = ingest(path, config.ingest.map)
             try:
                 modelled, update = twin.result()
             except AptlabError as exc:   # no setpoints, say: the recording shows the rest
                 log.warning("no twin in the recording: %s", exc)
     else:
-        runlog = ingest(path)
+        runlog = ingest(path, config.ingest.map)
     if not runlog.topics:
         raise InputError(f"{path}: no data could be read")
     span = runlog.span_ns
@@ -100,11 +100,16 @@ def replay(path: str | Path, out: str | Path, config: PipelineConfig = PipelineC
 def _twin_job(path: str, config_dict: dict[str, Any]):
     """Worker entry of :func:`replay`: read only what the twin and its update need, run
     them; returns the nominal twin's run and the update (None if off or no fusion)."""
+    from aptlab.logs.channelmap import load_channel_map
     from aptlab.logs.reader import read_run
 
     config = pipeline_from_dict(config_dict)
     strokes = [suspension_topic(i, s) for i in range(1, MAX_TROLLEYS + 1) for s in SIDES]
-    runlog = read_run(path, topics=[SETPOINT, SHAFT_STATE, *strokes], quality=False)
+    if Path(path).suffix.lower() in TABLE_SUFFIXES:        # an export: read whole, through its map
+        runlog = ingest(path, config.ingest.map)
+    else:
+        runlog = read_run(path, topics=[SETPOINT, SHAFT_STATE, *strokes], quality=False,
+                          channel_map=load_channel_map(config.ingest.map) if config.ingest.map else None)
     facility = runlog.facility or load_facility()
     modelled = run_twin(runlog, facility, config)
     update = update_run_twin(runlog, modelled, facility, config) if config.stages.fusion else None
