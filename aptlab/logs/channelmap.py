@@ -169,17 +169,21 @@ class ChannelMap:
             m = rule.pattern.fullmatch(topic)
             if m is None:
                 continue
-            values = dict(zip(rule.names, m.groups()))
-            target = rule.target
-            if "side" in values:
-                target = target.replace("{side}", self.sides[values["side"]])
-            if "i" in values:
-                target = target.replace("{i}", str(self.trolleys.get(values["i"], values["i"])))
+            target = self.target(rule.target, dict(zip(rule.names, m.groups())))
             kind = topic_kind(target)
             if kind is None:                 # {i} gave a trolley number the log format has not
                 continue
             out.append(Binding(target, kind, rule.conversions, rule.time, rule.time_scale_ns, rule.key))
         return out
+
+    def target(self, pattern: str, values: Mapping[str, str]) -> str:
+        """A ``to`` pattern with the placeholders a foreign name matched filled in: the side
+        by ``[sides]``, the trolley by ``[trolleys]`` (its own number where that is silent)."""
+        if "side" in values:
+            pattern = pattern.replace("{side}", self.sides[values["side"]])
+        if "i" in values:
+            pattern = pattern.replace("{i}", str(self.trolleys.get(values["i"], values["i"])))
+        return pattern
 
     @property
     def uses_publish_time(self) -> bool:
@@ -217,9 +221,8 @@ def channel_map_from_toml(raw: bytes, source: str) -> ChannelMap:
                       and 1 <= v <= 99, "a trolley number 1..99")
     rules = [_rule(entry, k, sides, source) for k, entry in enumerate(spec.channel, start=1)]
     for k, col in enumerate(spec.column, start=1):
-        kind = _target_kind(col.to, _pattern_names(col.name, source, f"column[{k}].name"), source, f"column[{k}]")
-        _conversion(col.field, {"path": "value", "unit": col.unit, "gain": col.gain, "offset": col.offset,
-                                "sign": col.sign}, kind, source, f"column[{k}]")
+        _target_kind(col.to, _pattern_names(col.name, source, f"column[{k}].name"), source, f"column[{k}]")
+        column_conversion(col, source, f"column[{k}]")
     return ChannelMap(source, hashlib.sha256(raw).hexdigest(), spec.name, sides, trolleys, rules,
                       spec.column, spec.time)
 

@@ -115,7 +115,8 @@ def _paths(msg: Any, prefix: str = "", depth: int = 0) -> list[str]:
         return [prefix]
     if isinstance(msg, dict):
         items = list(msg.items())
-    elif isinstance(msg, Sequence) and not isinstance(msg, (str, bytes)) or type(msg).__name__.startswith("Repeated"):
+    elif (isinstance(msg, Sequence) and not isinstance(msg, (str, bytes))) or type(msg).__name__.startswith("Repeated"):
+        # lists, tuples, and protobuf's repeated fields (not registered as a Sequence)
         return _paths(msg[0], f"{prefix}[0]", depth + 1) if len(msg) else []
     elif hasattr(msg, "DESCRIPTOR"):
         items = [(f.name, getattr(msg, f.name)) for f in msg.DESCRIPTOR.fields]

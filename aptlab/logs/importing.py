@@ -281,12 +281,7 @@ def _bind(cmap: ChannelMap, names: list[str], file_name: str, what: str) -> list
             raise ConfigError(f"{cmap.source}: {key}.name = {entry.name!r} matches no {what} of {file_name} "
                               f"(its {what}s: {_listing(names)})")
         for name, m in matches:
-            values = dict(zip(placeholders, m.groups()))
-            topic = entry.to
-            if "side" in values:
-                topic = topic.replace("{side}", cmap.sides[values["side"]])
-            if "i" in values:
-                topic = topic.replace("{i}", str(cmap.trolleys.get(values["i"], values["i"])))
+            topic = cmap.target(entry.to, dict(zip(placeholders, m.groups())))
             if topic_kind(topic) is None:
                 raise ConfigError(f"{cmap.source}: {key}.name = {entry.name!r} matches {name!r}, which would feed "
                                   f"{topic}: not a topic of the log format (trolleys are 1..99; renumber them "

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from aptlab.facility import Facility
+from aptlab.runlog import SHAFT_STATE, SIDES, RunLog, Topic, suspension_topic, truth_contact_topic
 from aptlab.twin._pybullet import pb
 
 
@@ -122,7 +123,7 @@ class LapRuns:
         lap = 2.0 * math.pi * np.arange(n) / n
         radius = {"left": g.inner_path_radius_m, "right": g.outer_path_radius_m}
         self.roads = [np.array([np.asarray(profiles[s]((lap + 2.0 * math.pi * i / g.n_trolleys) * radius[s]), float)
-                                if profiles.get(s) is not None else np.zeros(n) for s in ("left", "right")])
+                                if profiles.get(s) is not None else np.zeros(n) for s in SIDES])
                       for i in range(g.n_trolleys)]
         self._laps: dict[tuple[int, tuple[float, float, float]], tuple[np.ndarray, np.ndarray]] = {}
 
@@ -138,8 +139,6 @@ class LapRuns:
         """The anchor run's shaft, strokes and contact forces of the trolleys in ``factors``
         (its first ``duration_s``, None: all of it), each trolley moved from its
         ``anchor_factors`` to its ``factors``."""
-        from aptlab.runlog import SHAFT_STATE, SIDES, RunLog, Topic, suspension_topic, truth_contact_topic
-
         names = [SHAFT_STATE] + [n for i in factors for s in SIDES
                                  for n in (suspension_topic(i, s), truth_contact_topic(i, s))]
         topics = {n: anchor.topics[n] for n in names if n in anchor.topics}

@@ -657,6 +657,7 @@ def _space_mapped(strokes: _Strokes, simulate: Simulate, lap_runs, base: RunLog,
         iterations += fit.iterations
         if np.abs(fit.best - anchor).max() < SPACE_MAPPING_TOL:
             break
+        step = float(np.abs(fit.best - anchor).max())
         anchor, run_a = fit.best, simulate(_variations(trolleys, fit.best), window_s)
         simulations += 1
         tw = strokes.twin(run_a)
@@ -668,8 +669,6 @@ def _space_mapped(strokes: _Strokes, simulate: Simulate, lap_runs, base: RunLog,
                 best[k], best_rss[k], best_residuals[k] = anchor[k], float(r @ r), r
                 improved.append(k)
         at_best = run_a if len(improved) == n_t else None
-        step = float(np.abs(fit.best - was_theta).max()) if (was_theta := np.log(np.array(
-            [was[i] for i in trolleys]))).size else 0.0
     # the covariance and the contact forces' sensitivities from the full twin: the model's
     # contact forces are too coarse for them (its fz sensitivity to the tyre correlates
     # with the twin's at 0.74)
